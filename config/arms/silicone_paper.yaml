@@ -1,0 +1,27 @@
+# The paper's "silicone" arm (Table I: rho = 2330 kg/m^3, E = 188 GPa). These are crystalline
+# silicon's values, not silicone rubber's; kept so the paper can be reproduced (DESIGN.md 3).
+# Dimensions 10x the hydrogel arm's, in air (no buoyancy, no drag). SI units.
+name: silicone_paper
+description: the paper's silicone arm (silicon's rho and E), 10x hydrogel size, in air
+
+length: 0.45
+base_radius: 0.03
+tip_radius: 0.005
+
+density: 2330.0
+youngs_modulus: 188.0e+9
+poisson_ratio: 0.5
+shear_coefficient: 1.3333333333333333
+
+gravity: [0.0, -9.81, 0.0]
+fluid_density: 0.0
+drag_coefficients: [0.0, 0.0, 0.0]
+
+n_nodes: 80
+n_segments: 8
+dt: 0.1
+bdf_alpha: 0.0
+
+damping_time: null
+actuation_model: active_stress
+tip_mass: 0.0

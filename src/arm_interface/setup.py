@@ -1,0 +1,67 @@
+"""Packaging of arm_interface (ament_python), for colcon and for pip.
+
+colcon installs the console scripts into lib/<pkg> (setup.cfg). pip puts them in bin/ and ignores
+setup.cfg there, so the same executables also ship as wrappers in lib/<pkg> via data_files.
+Either way `ros2 run <pkg> <exe>` finds them once the prefix is on AMENT_PREFIX_PATH
+(DESIGN.md section 7).
+"""
+import os
+import xml.etree.ElementTree as ET
+from glob import glob
+
+from setuptools import find_packages, setup
+
+try:  # setuptools >= 69 has its own; older ones take distutils' (setuptools' copy of it)
+    from setuptools.command.install_data import install_data
+except ImportError:
+    from distutils.command.install_data import install_data
+
+PACKAGE = "arm_interface"
+os.chdir(os.path.dirname(os.path.abspath(__file__)))  # data_files paths are relative to here
+VERSION = ET.parse("package.xml").getroot().findtext("version").strip()
+
+#: executable name -> entry point (module:function)
+EXECUTABLES: dict[str, str] = {}
+
+DATA_FILES = [
+    ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+    (f"share/{PACKAGE}", ["package.xml"]),
+]
+if EXECUTABLES:
+    DATA_FILES.append((f"lib/{PACKAGE}", [f"resource/scripts/{exe}" for exe in EXECUTABLES]))
+
+# The presets live at the repository root (config/), shared by every package; installed under
+# share/arm_interface/config so load_arm() finds them from an installed package too.
+ARM_PRESETS = sorted(glob("../../config/arms/*.yaml"))
+if not ARM_PRESETS:
+    raise SystemExit(f"{PACKAGE}: no arm presets in ../../config/arms (build from a full checkout)")
+DATA_FILES += [
+    (f"share/{PACKAGE}/config/arms", ARM_PRESETS),
+    (f"share/{PACKAGE}/config", ["../../config/nodes.yaml"]),
+]
+
+
+class InstallData(install_data):
+    """Skips the lib/<pkg> wrappers where the console scripts already land (colcon)."""
+
+    def run(self) -> None:
+        install = self.get_finalized_command("install")
+        lib_dir = os.path.join(self.install_dir, "lib", PACKAGE)
+        if os.path.normpath(install.install_scripts) == os.path.normpath(lib_dir):
+            self.data_files = [(d, f) for d, f in self.data_files if d != f"lib/{PACKAGE}"]
+        super().run()
+
+
+setup(
+    name=PACKAGE,
+    version=VERSION,
+    description="soft-arm: arm description, presets, wire contract",
+    license="Apache-2.0",
+    python_requires=">=3.11",
+    packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
+    data_files=DATA_FILES,
+    install_requires=['numpy', 'scipy', 'pyyaml'],
+    zip_safe=False,
+    entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]},
+    cmdclass={"install_data": InstallData},
+)

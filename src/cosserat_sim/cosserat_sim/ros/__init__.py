@@ -1,0 +1,1 @@
+"""ROS 2 nodes of the simulator package: simulator node, bag recorder, rosbag2/MCAP writer."""

@@ -1,0 +1,137 @@
+"""The bag recorder node: records every topic of the arm's namespace, /clock and /diagnostics.
+
+``python -m cosserat_sim.ros.recorder_node --ros-args -p output:=DIR [-p namespace:=/arm]
+[-p arm.n_segments:=8]``
+
+Subscribes with ``raw=True`` (CDR bytes straight into the bag, nothing deserialized). The wire
+topics of ``arm.n_segments`` segments are subscribed at start-up with the contract's QoS, so a
+simulator that waits for its subscribers before step 0 loses nothing; any other topic under the
+namespace is discovered by polling the graph every ``discovery_period`` and subscribed with QoS
+matching its publishers (transient-local when all of them offer it). SIGINT/SIGTERM finish the
+MCAP file and metadata.yaml. Log time = receive time (system clock, ns since the epoch); publish
+time = the DDS source timestamp.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from arm_interface import wire
+from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
+
+#: Subscriber history depth: large, so a burst is not overwritten before the callback runs.
+RECORD_DEPTH = 1000
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("recorder", **kwargs)
+        self.output = self.declare_parameter("output", "").value
+        self.namespace = wire.normalize_namespace(self.declare_parameter("namespace", wire.DEFAULT_NAMESPACE).value)
+        n_segments = int(self.declare_parameter("arm.n_segments", 8).value)
+        period = float(self.declare_parameter("discovery_period", 0.2).value)
+        if not self.output:
+            raise BagError("parameter 'output' (the bag directory to create) is required")
+        self.bag = BagWriter(self.output)
+        self._subscriptions_by_topic: dict[str, object] = {}
+        self._skipped: set[str] = set()
+        for topic, type_str in wire.segment_topics(n_segments, self.namespace).items():
+            kind = wire.topic_kind(topic, self.namespace)
+            self._subscribe(topic, type_str, wire.qos_spec(kind))
+        self._discover()
+        self.create_timer(period, self._discover)
+        self.create_timer(0.1, self.bag.maybe_flush)
+        self.get_logger().info(
+            f"recording {len(self._subscriptions_by_topic)} topics under '{self.namespace or '/'}'"
+            f" to {self.bag.path}"
+        )
+
+    # -- subscriptions --------------------------------------------------------------------------
+    def _in_scope(self, topic: str) -> bool:
+        if topic in (wire.CLOCK_TOPIC, wire.DIAGNOSTICS_TOPIC):
+            return True
+        if not self.namespace:
+            return topic not in ("/rosout", "/parameter_events")
+        return topic.startswith(self.namespace + "/")
+
+    def _subscribe(self, topic: str, type_str: str, spec: wire.QosSpec) -> None:
+        cls = message_class(type_str)
+        qos = QoSProfile(
+            reliability=ReliabilityPolicy.RELIABLE if spec.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == "transient_local"
+                        else DurabilityPolicy.VOLATILE),
+            history=HistoryPolicy.KEEP_LAST,
+            depth=RECORD_DEPTH,
+        )
+        self.bag.add_topic(topic, type_str, offered_qos(spec.reliability, spec.durability, spec.history, spec.depth))
+        bag = self.bag
+
+        def on_message(data: bytes, info: dict, _topic: str = topic) -> None:
+            now = time.time_ns()
+            bag.write(_topic, data, now, info.get("source_timestamp", now) if isinstance(info, dict) else now)
+
+        self._subscriptions_by_topic[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subscriptions_by_topic or topic in self._skipped or not self._in_scope(topic):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue  # only subscribers so far: decide the QoS once a publisher shows up
+            type_str = types[0]
+            if len(types) > 1:
+                self.get_logger().warning(f"{topic} has several types {types}; recording {type_str}")
+            reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
+            latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
+            spec = wire.QosSpec("reliable" if reliable else "best_effort",
+                                "transient_local" if latched else "volatile", "keep_last",
+                                max(p.qos_profile.depth for p in publishers) or 1)
+            try:
+                self._subscribe(topic, type_str, spec)
+            except BagError as exc:
+                self._skipped.add(topic)
+                self.get_logger().error(f"not recording {topic}: {exc}")
+                continue
+            self.get_logger().info(f"recording discovered topic {topic} [{type_str}]")
+
+    def close(self) -> None:
+        """Finish the bag (idempotent)."""
+        self.bag.close()
+        self.get_logger().info(f"closed {self.bag.path}: {self.bag.message_count} messages")
+
+
+def spin(node: Node) -> None:
+    """Spin with rclpy's EventsExecutor when available (about twice the throughput), else the default."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+    except (ImportError, AttributeError, RuntimeError):
+        executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    finally:
+        executor.shutdown()
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=sys.argv if args is None else args)
+    node = RecorderNode()
+    try:
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,429 @@
+"""RodSimulator: a clamped-free Cosserat rod stepped with BDF-alpha in time, RK4 in arc length and
+shooting on the base wrench (Till, Aloi & Rucker 2019; the paper's eqs. 1-9). Imports no ROS.
+
+API: docs/interfaces.md. Node arrays have N+1 rows (node 0 = clamped base); strains
+[vx, vy, vz, ux, uy, uz] and actuation [fx, fy, fz, mx, my, mz] in the local frame. Interval j
+(node j-1 -> node j) uses node j's actuation, area scale and external load for all its RK4 stages;
+the tapered radius is evaluated at each stage's own s.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from arm_interface.description import ArmDescription, bdf_coefficients, section_properties
+
+from . import kernel as K
+from .errors import InputError, SolveStatus, SolverError
+
+__all__ = ["RodSimulator", "StepReport", "SolveStatus", "SolverError"]
+
+_STAGE_OFFSETS = np.array([0.0, 0.5, 0.5, 1.0, 1.0])
+#: sub-step counts tried (backward Euler) when a step does not converge
+_SUBSTEP_RETRIES = (2, 4, 8)
+#: load-stepping homotopies tried when a static solve does not converge
+_LOAD_STEPS = (4, 16, 64)
+
+
+@dataclass
+class StepReport:
+    """Outcome of one solve. residual is the scaled max-norm tip residual (dimensionless)."""
+
+    status: SolveStatus
+    iterations: int
+    residual: float
+    sweeps: int
+    retries: int
+    time: float
+
+
+@dataclass
+class _Snapshot:
+    time: float
+    step_index: int
+    arrays: dict
+
+
+def _quat_to_rot(h: np.ndarray) -> np.ndarray:
+    """(M, 4) unit quaternions (w, x, y, z) -> (M, 3, 3) rotation matrices."""
+    w, x, y, z = h[:, 0], h[:, 1], h[:, 2], h[:, 3]
+    r = np.empty((h.shape[0], 3, 3))
+    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    r[:, 0, 1] = 2 * (x * y - w * z)
+    r[:, 0, 2] = 2 * (x * z + w * y)
+    r[:, 1, 0] = 2 * (x * y + w * z)
+    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    r[:, 1, 2] = 2 * (y * z - w * x)
+    r[:, 2, 0] = 2 * (x * z - w * y)
+    r[:, 2, 1] = 2 * (y * z + w * x)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+class RodSimulator:
+    """Dynamic Cosserat rod of an ArmDescription, clamped at s = 0 along global +z.
+
+    tolerance: on the scaled tip residual (force / (EI/L^2), moment / (EI/L), base EI), max-norm.
+    max_iterations: Newton/LM iterations per attempt. extrapolate: warm start the base wrench by
+    linear extrapolation of the last two steps (else the previous step's). refresh_ratio: the
+    reused Jacobian is refreshed when an iteration reduces the residual by less than this factor.
+    """
+
+    def __init__(self, arm: ArmDescription, *, tolerance: float = 1e-10, max_iterations: int = 30,
+                 extrapolate: bool = True, refresh_ratio: float = 0.3):
+        if not isinstance(arm, ArmDescription):
+            raise InputError(f"arm must be an ArmDescription, got {type(arm).__name__}")
+        if arm.n_nodes < 1:
+            raise InputError(f"n_nodes must be >= 1, got {arm.n_nodes}")
+        if not (arm.length > 0 and arm.base_radius > 0 and arm.tip_radius > 0):
+            raise InputError("length and radii must be > 0 m")
+        if arm.actuation_model not in ("active_stress", "distributed_load"):
+            raise InputError(f"unknown actuation_model {arm.actuation_model!r}")
+        if not tolerance > 0:
+            raise InputError(f"tolerance must be > 0, got {tolerance}")
+        if max_iterations < 1:
+            raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
+        self._arm = arm
+        self.tolerance = float(tolerance)
+        self.max_iterations = int(max_iterations)
+        self.extrapolate = bool(extrapolate)
+        self.refresh_ratio = float(refresh_ratio)
+        n = arm.n_nodes
+        self._n = n
+        self._dt = float(arm.dt)
+        c = bdf_coefficients(arm.dt, arm.bdf_alpha)
+        self._coef = np.array([c.c0, c.c1, c.c2, c.d1])
+        self._tau = arm.resolved_damping_time
+        if not self._tau >= 0:
+            raise InputError(f"damping time must be >= 0 s, got {self._tau}")
+        self._s_stage = (np.arange(n)[:, None] + _STAGE_OFFSETS[None, :]).ravel() * arm.ds
+        self._r_stage = arm.radius(self._s_stage)
+        self._stage_node = np.repeat(np.arange(1, n + 1), K.STAGES_PER_INTERVAL)
+        # node j is reported from the end point of interval j, node 0 from stage 0 of interval 1
+        self._node_rows = np.concatenate([[0], np.arange(n) * K.STAGES_PER_INTERVAL + 4])
+        mat = arm.material
+        r0 = arm.base_radius
+        ei = mat.youngs_modulus * 0.25 * math.pi * r0**4
+        self._prm = np.zeros(K.N_PRM)
+        self._prm[K.P_DS] = arm.ds
+        self._prm[K.P_SCALE_N] = ei / arm.length**2
+        self._prm[K.P_SCALE_M] = ei / arm.length
+        self._prm[K.P_TIP_MASS] = arm.tip_mass
+        self._prm[K.P_GRAVITY:K.P_GRAVITY + 3] = arm.environment.gravity
+        self._prm[K.P_LOAD_SCALE] = 1.0
+        self._prm[K.P_DIST] = 1.0 if arm.actuation_model == "distributed_load" else 0.0
+        self._compensation = 0
+        self._area_scale = np.ones(n + 1)
+        self._act = np.zeros((n + 1, 18))
+        self._ext = np.zeros((n + 1, 6))
+        self._sp = np.zeros((n * K.STAGES_PER_INTERVAL, K.N_SP))
+        self._build_sections()
+        rows = n * K.STAGES_PER_INTERVAL
+        self._sd = np.zeros((rows, K.N_SD))
+        self._xs = np.zeros((rows, K.N_STAGE_VALUES))
+        self._xc = np.zeros((rows, K.N_STAGE_VALUES))  # v - v*, u, q, w: zero at rest
+        self._xp = self._xc.copy()
+        self._xt = np.zeros((rows, K.N_STAGE_VALUES))
+        self._y = np.zeros((n + 1, K.N_STATE))
+        self._y[:, 2] = np.arange(n + 1) * arm.ds
+        self._y[:, 3] = 1.0
+        self._z = np.zeros(6)
+        self._zhist = np.zeros((2, 6))
+        self._nhist = np.zeros(1, dtype=np.int64)
+        self._jac = np.zeros((6, 6))
+        self._jstate = np.zeros(1, dtype=np.int64)
+        self._work, self._nw = K.new_work_arrays()
+        self._time = 0.0
+        self._step_index = 0
+        self.last_report: StepReport | None = None
+
+    # ---- configuration --------------------------------------------------------------------
+    @property
+    def arm(self) -> ArmDescription:
+        return self._arm
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return self._time
+
+    @property
+    def step_index(self) -> int:
+        """Number of time steps taken."""
+        return self._step_index
+
+    @property
+    def n_nodes(self) -> int:
+        """N (node arrays have N+1 rows)."""
+        return self._n
+
+    @property
+    def dt(self) -> float:
+        return self._dt
+
+    @property
+    def damping_time(self) -> float:
+        """Kelvin-Voigt tau in use, s."""
+        return self._tau
+
+    def _build_sections(self) -> None:
+        arm = self._arm
+        scale = self._area_scale[self._stage_node]
+        props = section_properties(arm.material, self._r_stage, self._tau, scale)
+        env = arm.environment
+        sp = self._sp
+        sp[:, K.SP_KSE:K.SP_KSE + 3] = props.shear_extension_stiffness
+        sp[:, K.SP_KBT:K.SP_KBT + 3] = props.bending_torsion_stiffness
+        sp[:, K.SP_BSE:K.SP_BSE + 3] = props.shear_extension_damping
+        sp[:, K.SP_BBT:K.SP_BBT + 3] = props.bending_torsion_damping
+        sp[:, K.SP_RHOA] = props.mass_per_length
+        sp[:, K.SP_RHOJ:K.SP_RHOJ + 3] = props.inertia_per_length
+        diameter = 2.0 * self._r_stage * np.sqrt(scale)
+        sp[:, K.SP_DRAG:K.SP_DRAG + 3] = (0.5 * env.fluid_density * diameter[:, None]
+                                          * np.asarray(env.drag_coefficients)[None, :])
+        buoyant = (arm.material.density - env.fluid_density) * props.area
+        sp[:, K.SP_WEIGHT:K.SP_WEIGHT + 3] = buoyant[:, None] * np.asarray(env.gravity)[None, :]
+
+    def _node_array(self, value, cols: int | None, name: str) -> np.ndarray:
+        shape = (self._n + 1,) if cols is None else (self._n + 1, cols)
+        a = np.asarray(value, dtype=float)
+        if a.shape != shape:
+            raise InputError(f"{name} must have shape {shape}, got {a.shape}")
+        return a
+
+    def set_area_scale(self, scale) -> None:
+        """A = scale * A0(s) per node (N+1,) (row 0 ignored); applies from the next solve."""
+        a = self._node_array(scale, None, "area scale")
+        if not np.all(a[1:] > 0):
+            raise InputError("area scale must be > 0 at nodes 1..N")
+        self._area_scale[:] = a
+        self._build_sections()
+
+    def set_actuation(self, offset, strain_gain=None, rate_gain=None) -> None:
+        """Per-node affine actuation a = offset - strain_gain * x - rate_gain * x_t, each (N+1, 6)
+        (row 0 ignored). active_stress: a = (sigma_n N, sigma_m N m); distributed_load: local
+        force N/m and moment N m/m."""
+        self._act[:, 0:6] = self._node_array(offset, 6, "actuation offset")
+        self._act[:, 6:12] = 0.0 if strain_gain is None else self._node_array(
+            strain_gain, 6, "strain gain")
+        self._act[:, 12:18] = 0.0 if rate_gain is None else self._node_array(
+            rate_gain, 6, "rate gain")
+
+    def set_environment_compensation(self, on: bool) -> None:
+        """Cancel gravity and drag inside the sweep (paper-literal -f_e of distributed_load)."""
+        self._compensation = 1 if on else 0
+
+    def set_tip_load(self, force, moment) -> None:
+        """Point force (3,) N and moment (3,) N m at the tip, global frame."""
+        f = np.asarray(force, dtype=float)
+        m = np.asarray(moment, dtype=float)
+        if f.shape != (3,) or m.shape != (3,):
+            raise InputError(f"tip force and moment must have shape (3,), got {f.shape}, {m.shape}")
+        self._prm[K.P_TIP_F:K.P_TIP_F + 3] = f
+        self._prm[K.P_TIP_M:K.P_TIP_M + 3] = m
+
+    def set_external_load(self, force, moment) -> None:
+        """Distributed external force (N+1, 3) N/m and moment (N+1, 3) N m/m, global, per interval
+        (row j acts on interval j, row 0 ignored)."""
+        self._ext[:, 0:3] = self._node_array(force, 3, "external force")
+        self._ext[:, 3:6] = self._node_array(moment, 3, "external moment")
+
+    # ---- solving ---------------------------------------------------------------------------
+    def _run(self, coef: np.ndarray, max_iter: int, extrapolate: bool):
+        status, it, sweeps, res = K.advance(
+            coef, self._sp, self._act, self._ext, self._xc, self._xp, self._xt, self._sd,
+            self._prm, self._n, self._compensation, self._z, self._zhist, self._nhist,
+            self._jac, self._jstate, self._xs, self._y, self._work, self._nw, self.tolerance,
+            max_iter, self.refresh_ratio, extrapolate)
+        return int(status), int(it), int(sweeps), float(res)
+
+    def step(self) -> StepReport:
+        """Advance one dt. Retries (fresh Jacobian with LM, then backward-Euler sub-steps
+        dt/2, dt/4, dt/8) before raising SolverError."""
+        status, it, sweeps, res = self._run(self._coef, self.max_iterations, self.extrapolate)
+        retries = 0
+        if status != K.CONVERGED:
+            status, it, sweeps, res, retries = self._retry_step(status, it, sweeps, res)
+        self._time += self._dt
+        self._step_index += 1
+        rep = StepReport(SolveStatus(status), it, res, sweeps, retries, self._time)
+        self.last_report = rep
+        return rep
+
+    def _bad_inputs(self) -> str | None:
+        """Name of the first non-finite input, if any (checked only after a failure)."""
+        checks = (("tip load", self._prm[K.P_TIP_F:K.P_TIP_MASS + 1]),
+                  ("actuation", self._act[1:]), ("external load", self._ext[1:]),
+                  ("area scale", self._area_scale[1:]))
+        for name, a in checks:
+            if not np.all(np.isfinite(a)):
+                return name
+        return None
+
+    def _retry_step(self, status, it, sweeps, res):
+        bad = self._bad_inputs() if status == K.NOT_FINITE else None
+        if bad is not None:
+            raise SolverError(step=self._step_index + 1, time=self._time + self._dt,
+                              residual=res, iterations=it,
+                              reason=f"non-finite input ({bad}); not retried",
+                              status=SolveStatus(status), retries=0)
+        total_sweeps = sweeps
+        retries = 1
+        status, it, sweeps, res = self._run(self._coef, 3 * self.max_iterations, False)
+        total_sweeps += sweeps
+        if status == K.CONVERGED:
+            return status, it, total_sweeps, res, retries
+        saved = self.snapshot()
+        for n_sub in _SUBSTEP_RETRIES:
+            retries += 1
+            self.restore(saved)
+            h = self._dt / n_sub
+            coef = np.array([1.0 / h, -1.0 / h, 0.0, 0.0])
+            start = self._xc.copy()
+            ok = True
+            for _ in range(n_sub):
+                self._nhist[0] = 0
+                status, it, sweeps, res = self._run(coef, 3 * self.max_iterations, False)
+                total_sweeps += sweeps
+                if status != K.CONVERGED:
+                    ok = False
+                    break
+            if ok:
+                self._xp[:] = start
+                self._zhist[1] = saved.arrays["_zhist"][0]
+                self._nhist[0] = 2 if saved.arrays["_nhist"][0] >= 1 else 1
+                self._jstate[0] = 0
+                return status, it, total_sweeps, res, retries
+        self.restore(saved)
+        raise SolverError(step=self._step_index + 1, time=self._time + self._dt, residual=res,
+                          iterations=it, reason=SolveStatus(status).reason,
+                          status=SolveStatus(status), retries=retries)
+
+    def _static_attempt(self, lam: float, max_iter: int):
+        self._prm[K.P_LOAD_SCALE] = lam
+        zeros = np.zeros(4)
+        status, it, sweeps, res = self._run(zeros, max_iter, False)
+        return status, it, sweeps, res
+
+    def solve_static(self) -> StepReport:
+        """Equilibrium with no inertia and no damping (c0 = 0, no history), warm-started from the
+        current base wrench; falls back to load stepping (4, 16, 64 steps). Sets the history so
+        that the following step() starts at rest from this equilibrium. Time is unchanged."""
+        saved = self.snapshot()
+        total_sweeps = 0
+        retries = 0
+        try:
+            status, it, sweeps, res = self._static_attempt(1.0, self.max_iterations)
+            total_sweeps += sweeps
+            for n_load in _LOAD_STEPS:
+                if status == K.CONVERGED or self._bad_inputs() is not None:
+                    break
+                retries += 1
+                self.restore(saved)
+                self._z[:] = 0.0
+                self._jstate[0] = 0
+                for k in range(1, n_load + 1):
+                    status, it, sweeps, res = self._static_attempt(k / n_load,
+                                                                   2 * self.max_iterations)
+                    total_sweeps += sweeps
+                    if status != K.CONVERGED:
+                        break
+        finally:
+            self._prm[K.P_LOAD_SCALE] = 1.0
+        if status != K.CONVERGED:
+            self.restore(saved)
+            bad = self._bad_inputs()
+            reason = SolveStatus(status).reason if bad is None else f"non-finite input ({bad})"
+            raise SolverError(step=-1, time=self._time, residual=res, iterations=it,
+                              reason=reason, status=SolveStatus(status), retries=retries)
+        # advance() committed a dynamic-style history; make it a state at rest
+        K.commit_static(self._xs, self._xc, self._xp, self._xt, self._n)
+        self._zhist[0] = self._z
+        self._zhist[1] = self._z
+        self._nhist[0] = 2
+        rep = StepReport(SolveStatus(status), it, res, total_sweeps, retries, self._time)
+        self.last_report = rep
+        return rep
+
+    # ---- state -----------------------------------------------------------------------------
+    _STATE_ARRAYS = ("_xc", "_xp", "_xt", "_y", "_z", "_zhist", "_nhist", "_jac", "_jstate",
+                     "_xs")
+
+    def snapshot(self) -> _Snapshot:
+        """Exact copy of the dynamic state (time, history, solution, solver warm start). Loads,
+        actuation and area scale are inputs and are not part of it."""
+        return _Snapshot(self._time, self._step_index,
+                         {k: getattr(self, k).copy() for k in self._STATE_ARRAYS})
+
+    def restore(self, snap: _Snapshot) -> None:
+        """Return to a snapshot() state."""
+        self._time = snap.time
+        self._step_index = snap.step_index
+        for k, v in snap.arrays.items():
+            getattr(self, k)[...] = v
+
+    @property
+    def strains(self) -> np.ndarray:
+        """(N+1, 6) [v, u] local, at the nodes (v dimensionless, u 1/m)."""
+        x = self._xc[self._node_rows, 0:6].copy()
+        x[:, 2] += 1.0
+        return x
+
+    @property
+    def strain_rates(self) -> np.ndarray:
+        """(N+1, 6) BDF-alpha rates of the strains, 1/s (v_t) and 1/(m s) (u_t)."""
+        return self._xt[self._node_rows, 0:6].copy()
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(N+1, 3) backbone positions p, global, m."""
+        return self._y[:, 0:3].copy()
+
+    @property
+    def quaternions(self) -> np.ndarray:
+        """(N+1, 4) unit quaternions (w, x, y, z) of R (local -> global)."""
+        return self._y[:, 3:7].copy()
+
+    @property
+    def rotations(self) -> np.ndarray:
+        """(N+1, 3, 3) rotation matrices R (columns: local axes in the global frame)."""
+        return _quat_to_rot(self._y[:, 3:7])
+
+    @property
+    def internal_force(self) -> np.ndarray:
+        """(N+1, 3) n, global, N."""
+        return self._y[:, 7:10].copy()
+
+    @property
+    def internal_moment(self) -> np.ndarray:
+        """(N+1, 3) m, global, N m."""
+        return self._y[:, 10:13].copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """(N+1, 3) q, local, m/s."""
+        return self._y[:, 13:16].copy()
+
+    @property
+    def angular_velocities(self) -> np.ndarray:
+        """(N+1, 3) w, local, rad/s."""
+        return self._y[:, 16:19].copy()
+
+    @property
+    def base_wrench(self) -> np.ndarray:
+        """(6,) n(0) N, m(0) N m, global (the shooting unknowns, unscaled)."""
+        z = self._z.copy()
+        z[:3] *= self._prm[K.P_SCALE_N]
+        z[3:] *= self._prm[K.P_SCALE_M]
+        return z
+
+    def section_properties_at_nodes(self):
+        """arm_interface SectionProperties at the nodes 0..N with the current area scale
+        (node 0 with node 1's scale, as reported)."""
+        scale = self._area_scale.copy()
+        scale[0] = scale[1] if self._n >= 1 else 1.0
+        s = self._arm.arc_length(np.arange(self._n + 1))
+        return section_properties(self._arm.material, self._arm.radius(s), self._tau, scale)

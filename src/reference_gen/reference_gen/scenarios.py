@@ -1,0 +1,320 @@
+"""The paper's four reference scenarios (Doroudchi & Berman, eqs. 23-28) as pure functions.
+
+Every reference is a function of time t (s) and global node index k (1..N, s = k ds, ds = L/N),
+for a given :class:`~arm_interface.description.ArmDescription`. Strain vectors have 6 columns
+``[vx, vy, vz, ux, uy, uz]`` in the local frame: v dimensionless, u in 1/m. Rates are per second,
+accelerations per second squared; all three are analytic (exact derivatives of the strain in t).
+A controller that needs the rate its plant's BDF stepper sees forms it itself
+(segment_controller.law).
+
+Scenarios (DESIGN.md section 5):
+
+- ``bending`` (the arm's own taper, 120 s), eqs. 23-24, omega = 2 pi / 120:
+  ux = 30 (s/L) sin(omega t), uy = 40 (s/L) cos(omega t) for k <= N/2;
+  (s - L)/L instead of s/L for k > N/2; uz = 0, v = (0, 0, 1).
+- ``torsion`` (the arm's own taper, 120 s), eq. 25: uz = 60 (s/L) cos(omega t),
+  omega = 2 pi / 120.
+- ``shear`` (uniform arm: tip_radius = base_radius, 12 s), eq. 26:
+  vx = vy = 4 sin(omega (t - 1 + s/L)), omega = 2 pi c / lambda, c = 1/(2 pi) m/s, lambda = L.
+  Our readings: the paper's "vz = 0" means no extension, vz = 1 (vz = 0 is a rod of zero length);
+  its area update A = A0 / sqrt(vx^2 + vy^2) (eq. 27) is singular where vx = vy = 0, so we use the
+  same volume rule as extension, A = A0 / |v| including vz. (The paper quotes omega ~ 22 "Hz" for
+  the hydrogel arm; eq. 26 gives 1/L = 22.2 rad/s.)
+- ``extension`` (the arm's own taper, 120 s), eq. 28: vz = 0.75 + 0.25 cos(omega t),
+  omega = 2 pi / 120, vx = vy = 0, A = A0 / vz.
+
+In every scenario the area scale is A/A0 = 1/|v_bar| (1 where v_bar = (0, 0, 1)).
+
+Silicone scaling. The paper (section IV) says: the silicone arm's L, r_p, r_d are 10x the
+hydrogel arm's, and "the reference control inputs for the silicone arm were the same as the
+inputs defined for the hydrogel-based arm, except with amplitudes 10 times larger and, in the case
+of controlled shear deformations, a frequency 10 times smaller" (omega ~ 2 instead of ~ 22).
+What we do:
+
+- Shear frequency: omega = 2 pi c / lambda with lambda = L already gives 1/10 for the 10x arm, so
+  no extra factor is applied (``frequency_scale`` = 1 by default; an explicit override multiplies
+  the shear omega).
+- Amplitudes: taken literally, x10 is not a consistent scaling. The curvature references are in
+  1/m: on an arm 10x longer the same curvature already bends it 10x further (the mid-arm bending
+  angle of eq. 23 is 30 L / 8 rad: 0.17 rad at L = 45 mm, 1.7 rad at 450 mm), and x10 on top would
+  coil it (17 rad). The shear and extension references are dimensionless strains: x10 gives
+  vx = 40, or vz = 7.5 + 2.5 cos (or, on the deviation from vz = 1, a negative vz), which no
+  material follows. We keep the arm's *shape* the same instead (geometric similarity): the
+  default amplitude scale of the curvature scenarios (bending, torsion) is L_hydrogel / L
+  (L_hydrogel = 45 mm, so 1 for the hydrogel arm, 1/10 for the 10x arms), and 1 for the strain
+  scenarios (shear, extension). Any value can be forced with ``amplitude_scale=`` (e.g. to find
+  the largest shear amplitude a silicone_rubber arm can follow, or ``amplitude_scale=10`` for the
+  paper's literal reading).
+- ``amplitude_scale`` multiplies each reference's deviation from the undeformed strain
+  (v* = (0, 0, 1), u* = 0): the curvatures and vx, vy directly; in extension the deviation
+  vz - 1 = 0.25 (cos(omega t) - 1), so vz stays 1 at t = 0 and must stay > 0 (scale < 2).
+
+Node 0 (the clamped base) is not a controlled node; whole-arm arrays (N+1 rows) give it the
+formula's value at s = 0 (the k <= N/2 branch continued to k = 0), which the simulator's area
+rule ignores (interval j uses node j's values).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from arm_interface.description import ArmDescription
+
+SCENARIOS: tuple[str, ...] = ("bending", "torsion", "shear", "extension")
+
+#: L of the paper's hydrogel arm (Table I), m: the reference length of the amplitude scaling.
+HYDROGEL_LENGTH = 0.045
+#: Shear wave speed c of eq. 26, m/s.
+SHEAR_WAVE_SPEED = 1.0 / (2.0 * math.pi)
+#: Scenario durations, s (paper section IV).
+DURATIONS: dict[str, float] = {"bending": 120.0, "torsion": 120.0, "shear": 12.0,
+                               "extension": 120.0}
+#: Undeformed strain x* = (v*, u*).
+UNDEFORMED_STRAIN = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+_OVERRIDES = ("amplitude_scale", "frequency_scale", "duration")
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentReference:
+    """The reference at time t for a set of nodes (one segment's, or the whole arm's).
+
+    strain, strain_rate, strain_accel: (n, 6) ``[vx, vy, vz, ux, uy, uz]`` (1, 1/m), per s, per s^2;
+    area_scale: (n,) A/A0 = 1/|v_bar|; nodes: (n,) global node indices; t: s.
+    """
+
+    t: float
+    nodes: tuple[int, ...]
+    strain: np.ndarray
+    strain_rate: np.ndarray
+    strain_accel: np.ndarray
+    area_scale: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = float(self.t)
+        if not math.isfinite(t):
+            raise ValueError(f"SegmentReference.t must be finite, got {self.t}")
+        nodes = tuple(int(k) for k in np.atleast_1d(np.asarray(self.nodes)))
+        n = len(nodes)
+        if n == 0:
+            raise ValueError("SegmentReference needs at least one node")
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "nodes", nodes)
+        for name in ("strain", "strain_rate", "strain_accel"):
+            a = np.array(getattr(self, name), dtype=float)
+            if a.shape != (n, 6):
+                raise ValueError(f"SegmentReference.{name} must be ({n}, 6) for {n} nodes, "
+                                 f"got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"SegmentReference.{name} has non-finite values")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        area = np.array(self.area_scale, dtype=float)
+        if area.shape != (n,):
+            raise ValueError(f"SegmentReference.area_scale must be ({n},), got {area.shape}")
+        if not np.all(np.isfinite(area)) or np.any(area <= 0.0):
+            raise ValueError("SegmentReference.area_scale must be finite and > 0")
+        area.setflags(write=False)
+        object.__setattr__(self, "area_scale", area)
+
+    def select(self, nodes) -> "SegmentReference":
+        """The same reference restricted to ``nodes`` (global indices, all present here)."""
+        index = {k: i for i, k in enumerate(self.nodes)}
+        wanted = [int(k) for k in np.atleast_1d(np.asarray(nodes))]
+        missing = [k for k in wanted if k not in index]
+        if missing:
+            raise ValueError(f"nodes {missing} are not in this reference (has {self.nodes[0]}.."
+                             f"{self.nodes[-1]})")
+        rows = np.array([index[k] for k in wanted])
+        return SegmentReference(self.t, tuple(wanted), self.strain[rows], self.strain_rate[rows],
+                                self.strain_accel[rows], self.area_scale[rows])
+
+
+Profile = Callable[[np.ndarray, np.ndarray, "Scenario"], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _empty(t: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    shape = np.broadcast_shapes(t.shape, k.shape) + (6,)
+    x = np.zeros(shape)
+    x[..., 2] = 1.0
+    return x, np.zeros(shape), np.zeros(shape)
+
+
+def _bending(t, k, sc):
+    arm, w, a = sc.arm, sc.frequency, sc.amplitude_scale
+    s = k * arm.ds
+    shape = np.where(k <= arm.n_nodes / 2.0, s / arm.length, (s - arm.length) / arm.length)
+    x, xt, xtt = _empty(t, k)
+    sin, cos = np.sin(w * t), np.cos(w * t)
+    x[..., 3] = a * 30.0 * shape * sin
+    xt[..., 3] = a * 30.0 * shape * w * cos
+    xtt[..., 3] = -a * 30.0 * shape * w**2 * sin
+    x[..., 4] = a * 40.0 * shape * cos
+    xt[..., 4] = -a * 40.0 * shape * w * sin
+    xtt[..., 4] = -a * 40.0 * shape * w**2 * cos
+    return x, xt, xtt
+
+
+def _torsion(t, k, sc):
+    arm, w, a = sc.arm, sc.frequency, sc.amplitude_scale
+    shape = k * arm.ds / arm.length
+    x, xt, xtt = _empty(t, k)
+    x[..., 5] = a * 60.0 * shape * np.cos(w * t)
+    xt[..., 5] = -a * 60.0 * shape * w * np.sin(w * t)
+    xtt[..., 5] = -a * 60.0 * shape * w**2 * np.cos(w * t)
+    return x, xt, xtt
+
+
+def _shear(t, k, sc):
+    arm, w, a = sc.arm, sc.frequency, sc.amplitude_scale
+    phase = w * (t - 1.0 + k * arm.ds / arm.length)
+    x, xt, xtt = _empty(t, k)
+    for c in (0, 1):
+        x[..., c] = a * 4.0 * np.sin(phase)
+        xt[..., c] = a * 4.0 * w * np.cos(phase)
+        xtt[..., c] = -a * 4.0 * w**2 * np.sin(phase)
+    return x, xt, xtt
+
+
+def _extension(t, k, sc):
+    w, a = sc.frequency, sc.amplitude_scale
+    x, xt, xtt = _empty(t, k)
+    x[..., 2] = 1.0 + a * 0.25 * (np.cos(w * t) - 1.0)
+    xt[..., 2] = -a * 0.25 * w * np.sin(w * t)
+    xtt[..., 2] = -a * 0.25 * w**2 * np.cos(w * t)
+    return x, xt, xtt
+
+
+_PROFILES: dict[str, Profile] = {"bending": _bending, "torsion": _torsion, "shear": _shear,
+                                 "extension": _extension}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One reference scenario on one arm.
+
+    name: one of SCENARIOS; duration: s; arm: the ArmDescription with the scenario's taper
+    (uniform for shear); frequency: omega, rad/s; amplitude_scale: multiplier of the reference's
+    deviation from the undeformed strain (module docstring).
+    """
+
+    name: str
+    duration: float
+    arm: ArmDescription
+    frequency: float
+    amplitude_scale: float
+    _profile: Profile = field(repr=False, compare=False, default=None)
+
+    def __post_init__(self) -> None:
+        _check_name(self.name)
+        if self._profile is None:
+            object.__setattr__(self, "_profile", _PROFILES[self.name])
+
+    def _nodes(self, nodes) -> np.ndarray:
+        k = np.atleast_1d(np.asarray(nodes))
+        if k.ndim != 1 or k.size == 0:
+            raise ValueError(f"nodes must be a non-empty 1-D array of node indices, got shape "
+                             f"{k.shape}")
+        if not np.issubdtype(k.dtype, np.integer):
+            if not np.all(np.isfinite(k)) or np.any(k != np.round(k)):
+                raise ValueError(f"node indices must be integers, got {k}")
+            k = k.astype(int)
+        if np.any(k < 0) or np.any(k > self.arm.n_nodes):
+            raise ValueError(f"node indices must be in 0..{self.arm.n_nodes}, got {k.min()}.."
+                             f"{k.max()}")
+        return k
+
+    def evaluate(self, times, nodes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Strain, rate, acceleration at ``times`` (s, shape (T,) or scalar) and ``nodes`` (n,).
+
+        Returns three arrays of shape (T, n, 6) (or (n, 6) for a scalar time).
+        """
+        k = self._nodes(nodes).astype(float)
+        t = np.asarray(times, dtype=float)
+        if not np.all(np.isfinite(t)):
+            raise ValueError("times must be finite")
+        if t.ndim > 1:
+            raise ValueError(f"times must be a scalar or 1-D, got shape {t.shape}")
+        tt = t[:, None] if t.ndim == 1 else t
+        return self._profile(tt, k, self)
+
+    def area_scale(self, t, nodes) -> np.ndarray:
+        """A/A0 = 1/|v_bar| at time t (s) for nodes (n,): shape (n,) (or (T, n) for times (T,))."""
+        strain, _, _ = self.evaluate(t, nodes)
+        return 1.0 / np.linalg.norm(strain[..., :3], axis=-1)
+
+    def reference(self, t: float, nodes) -> SegmentReference:
+        """The reference at time t (s, scalar) for global node indices ``nodes`` (n,)."""
+        if np.ndim(t) != 0:
+            raise ValueError("reference() takes a scalar time; use evaluate() for a series")
+        k = self._nodes(nodes)
+        strain, rate, accel = self.evaluate(float(t), k)
+        area = 1.0 / np.linalg.norm(strain[:, :3], axis=1)
+        return SegmentReference(float(t), tuple(int(j) for j in k), strain, rate, accel, area)
+
+    def segment_reference(self, segment: int, t: float) -> SegmentReference:
+        """The reference of segment 1..n_segments at time t (s)."""
+        return self.reference(t, self.arm.segment_nodes(segment))
+
+    def arm_reference(self, t: float) -> SegmentReference:
+        """Whole-arm reference at time t: N+1 rows, nodes 0..N (node 0 by continuity, s = 0)."""
+        return self.reference(t, np.arange(self.arm.n_nodes + 1))
+
+    def replace(self, **changes) -> "Scenario":
+        return dataclasses.replace(self, **changes)
+
+
+def arm_reference(scenario: Scenario, t: float) -> SegmentReference:
+    """Whole-arm reference (N+1 rows, nodes 0..N) at time t (s); its area_scale feeds
+    RodSimulator.set_area_scale."""
+    return scenario.arm_reference(t)
+
+
+def default_amplitude_scale(name: str, arm: ArmDescription) -> float:
+    """Geometric-similarity amplitude scale (module docstring): L_hydrogel/L for the curvature
+    scenarios, 1 for the strain scenarios."""
+    _check_name(name)
+    if name in ("bending", "torsion"):
+        return HYDROGEL_LENGTH / arm.length
+    return 1.0
+
+
+def _check_name(name: str) -> None:
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; valid scenarios: {', '.join(SCENARIOS)}")
+
+
+def get_scenario(name: str, arm: ArmDescription, **overrides) -> Scenario:
+    """The scenario ``name`` (one of SCENARIOS) on ``arm``.
+
+    overrides: amplitude_scale (dimensionless; default from default_amplitude_scale),
+    frequency_scale (multiplies the paper's omega; default 1), duration (s).
+    """
+    _check_name(name)
+    unknown = sorted(set(overrides) - set(_OVERRIDES))
+    if unknown:
+        raise ValueError(f"unknown scenario override(s) {unknown}; valid: {', '.join(_OVERRIDES)}")
+    amplitude = overrides.get("amplitude_scale")
+    amplitude = default_amplitude_scale(name, arm) if amplitude is None else float(amplitude)
+    frequency_scale = float(overrides.get("frequency_scale", 1.0))
+    duration = float(overrides.get("duration", DURATIONS[name]))
+    for key, value in (("amplitude_scale", amplitude), ("frequency_scale", frequency_scale),
+                       ("duration", duration)):
+        if not math.isfinite(value) or value <= 0.0:
+            raise ValueError(f"{key} must be finite and > 0, got {value}")
+    if name == "extension" and amplitude >= 2.0:
+        raise ValueError(f"extension amplitude_scale must be < 2 (vz = 1 - 0.5 scale at its "
+                         f"minimum must stay > 0), got {amplitude}")
+    if name == "shear":
+        scenario_arm = arm.replace(tip_radius=arm.base_radius)
+        omega = 2.0 * math.pi * SHEAR_WAVE_SPEED / arm.length
+    else:
+        scenario_arm = arm
+        omega = 2.0 * math.pi / 120.0
+    return Scenario(name=name, duration=duration, arm=scenario_arm,
+                    frequency=omega * frequency_scale, amplitude_scale=amplitude,
+                    _profile=_PROFILES[name])

@@ -1,0 +1,58 @@
+"""Packaging of reference_gen (ament_python), for colcon and for pip.
+
+colcon installs the console scripts into lib/<pkg> (setup.cfg). pip puts them in bin/ and ignores
+setup.cfg there, so the same executables also ship as wrappers in lib/<pkg> via data_files.
+Either way `ros2 run <pkg> <exe>` finds them once the prefix is on AMENT_PREFIX_PATH
+(DESIGN.md section 7).
+"""
+import os
+import xml.etree.ElementTree as ET
+
+from setuptools import find_packages, setup
+
+try:  # setuptools >= 69 has its own; older ones take distutils' (setuptools' copy of it)
+    from setuptools.command.install_data import install_data
+except ImportError:
+    from distutils.command.install_data import install_data
+
+PACKAGE = "reference_gen"
+os.chdir(os.path.dirname(os.path.abspath(__file__)))  # data_files paths are relative to here
+VERSION = ET.parse("package.xml").getroot().findtext("version").strip()
+
+#: executable name -> entry point (module:function)
+EXECUTABLES = {
+    "reference": "reference_gen.ros.reference_node:main",
+}
+
+DATA_FILES = [
+    ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+    (f"share/{PACKAGE}", ["package.xml"]),
+]
+if EXECUTABLES:
+    DATA_FILES.append((f"lib/{PACKAGE}", [f"resource/scripts/{exe}" for exe in EXECUTABLES]))
+
+
+class InstallData(install_data):
+    """Skips the lib/<pkg> wrappers where the console scripts already land (colcon)."""
+
+    def run(self) -> None:
+        install = self.get_finalized_command("install")
+        lib_dir = os.path.join(self.install_dir, "lib", PACKAGE)
+        if os.path.normpath(install.install_scripts) == os.path.normpath(lib_dir):
+            self.data_files = [(d, f) for d, f in self.data_files if d != f"lib/{PACKAGE}"]
+        super().run()
+
+
+setup(
+    name=PACKAGE,
+    version=VERSION,
+    description="soft-arm: reference scenarios and their ROS 2 node",
+    license="Apache-2.0",
+    python_requires=">=3.11",
+    packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
+    data_files=DATA_FILES,
+    install_requires=['numpy'],
+    zip_safe=False,
+    entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]},
+    cmdclass={"install_data": InstallData},
+)

@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>segment_controller</name>
+  <version>0.1.0</version>
+  <description>Decentralized inverse-dynamics strain controller of one soft-arm segment (Doroudchi and Berman): the pure control law and its ROS 2 node.</description>
+  <maintainer email="soft-arm@example.org">soft-arm developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>arm_interface</exec_depend>
+  <exec_depend>reference_gen</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,384 @@
+"""The decentralized inverse-dynamics law of one segment (paper eqs. 10-11, DESIGN.md section 4).
+
+A :class:`SegmentController` is built from its own :class:`SegmentDescription` alone (its nodes'
+undeformed radii, the material, tau, dt, the BDF parameter and the actuation model). Gains at each
+node come from that node's own current cross-section: A = area_scale * pi r^2 and I, J scale with
+area_scale^2 (the scenarios' isovolumetric rule; area_scale comes with the reference). All arrays
+have one row per node of the segment, 6 columns: strains x = (v, u) = ``[vx, vy, vz, ux, uy, uz]``
+(1, 1/m) and actuation a = ``[fx, fy, fz, mx, my, mz]`` in the local frame.
+
+With K = (Kse, Kbt), B = (Bse, Bbt) = tau K, x* = (0, 0, 1, 0, 0, 0) and the per-component
+coefficients p = (p1, p1, p1, p2, p2, p2), v = (v1, ..., v2, ...), km = (km1, ..., km2, ...):
+
+- ``active_stress`` (a = sigma: N and N m, the active stress of R^T n = Kse(v - v*) + Bse v_t -
+  sigma_n and likewise for m):
+  a = K (xbar - x*) + B xbar_t + km M xbar_tt + p K (xbar - x) + v B (xbar_t - x_t).
+  The first two terms invert the constitutive law (the stress that holds xbar), the rest is the
+  paper's PD (Kp = p K, Kv = v B) and its optional acceleration feedforward.
+- ``distributed_load`` (paper-literal eq. 10 in the local frame, N/m and N m/m):
+  a = km M xbar_tt + v B (xbar_t - x_t) + p K (xbar - x).
+  The simulator, which knows R, applies f = R a[:3], l = R a[3:] and the paper's -f_l - f_e
+  compensation (RodSimulator.set_environment_compensation); the controller does not see R.
+
+M = (rho A, rho A, rho A, rho I, rho I, rho 2I) per unit length (kg/m, kg m): Km1 = km1 rho A and
+Km2 = km2 rho J as the paper says. The paper leaves Km's units open; km carries whatever makes
+km M xbar_tt a force/moment of the model (m^2 for active_stress, m for distributed_load).
+km = 0 by default; p = v = 0 is allowed (feedforward only).
+
+Timing: ``implicit`` (paper Algorithm 1) hands the simulator the law in affine form
+a = offset - strain_gain * x - rate_gain * x_t (:meth:`SegmentController.affine_law`), which the
+simulator solves inside its spatial sweep. ``sampled`` computes one command from the state at t_i
+(:meth:`SegmentController.command`), held over t_i -> t_{i+1}: the feedforward terms use the
+reference at t_{i+1} (when the command acts), the PD terms the error at t_i. Both evaluate the
+same function (:meth:`SegmentController._law`).
+
+Reference rates (``reference_rate='bdf'``, the default): the plant's Kelvin-Voigt damping sees
+its BDF-alpha rate x_t(i) = c0 x(i) + c1 x(i-1) + c2 x(i-2) + d1 x_t(i-1), not the analytic one.
+So the controller keeps its own reference history at the plant's step times and uses
+xbar_t(i) = c0 xbar(i) + c1 xbar(i-1) + c2 xbar(i-2) + d1 xbar_t(i-1). The command that acts in
+the simulator's solve at t_{i+1} uses xbar_t(i+1), formed from the references at t_{i+1}, t_i,
+t_{i-1}: in both timings this is the rate of the reference passed for t_{i+1} (affine_law's
+reference, command's reference_next), and when the plant's history equals the reference history
+the feedforward holds x = xbar exactly. Command's PD compares x_t(i) with xbar_t(i), the rate
+formed one step earlier. The history starts at rest on the first reference seen (or the one
+given to :meth:`SegmentController.reset`): xbar(i-1) = xbar(i-2) = xbar(first), xbar_t = 0, the
+same start as a simulator released from rest. In implicit timing the first affine_law is for
+t_1, so call reset(reference at t_0) first, or the history starts one step late (at t_1).
+In sampled timing the first command's reference_now (t_0) starts it. References must then
+come at consecutive steps t, t + dt, ... (a repeated time reuses its entry): affine_law raises
+on a gap; command, which runs in a distributed node that may miss a sample, restarts the
+history at rest on reference_now instead and counts it (history_restarts).
+``reference_rate='analytic'`` uses the reference's own strain_rate instead. Accelerations are
+always the reference's analytic ones.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Mapping
+
+import numpy as np
+
+from arm_interface.description import (
+    ACTUATION_MODELS,
+    SegmentDescription,
+    bdf_coefficients,
+    segment_section_properties,
+)
+
+if TYPE_CHECKING:
+    from reference_gen.scenarios import SegmentReference
+
+TIMINGS: tuple[str, ...] = ("sampled", "implicit")
+REFERENCE_RATES: tuple[str, ...] = ("bdf", "analytic")
+UNDEFORMED_STRAIN = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Dimensionless gain coefficients of eq. 11: Kp1 = p1 Kse, Kv1 = v1 Bse, Kp2 = p2 Kbt,
+    Kv2 = v2 Bbt (the paper uses 1), and Km1 = km1 rho A, Km2 = km2 rho J (default 0).
+    All must be finite and >= 0; p = v = 0 is feedforward only."""
+
+    p1: float = 1.0
+    v1: float = 1.0
+    p2: float = 1.0
+    v2: float = 1.0
+    km1: float = 0.0
+    km2: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating,
+                                                                 np.integer)):
+                raise ValueError(f"ControlGains.{f.name} must be a number, got {value!r}")
+            value = float(value)
+            if not math.isfinite(value) or value < 0.0:
+                raise ValueError(f"ControlGains.{f.name} must be finite and >= 0, got {value}")
+            object.__setattr__(self, f.name, value)
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, float]) -> "ControlGains":
+        """Gains from a config mapping (e.g. ROS parameters); unknown keys are an error."""
+        names = [f.name for f in fields(cls)]
+        unknown = sorted(set(mapping) - set(names))
+        if unknown:
+            raise ValueError(f"unknown control gain(s) {unknown}; valid: {', '.join(names)}")
+        return cls(**dict(mapping))
+
+    @property
+    def proportional(self) -> np.ndarray:
+        """(6,) (p1, p1, p1, p2, p2, p2)."""
+        return np.repeat([self.p1, self.p2], 3)
+
+    @property
+    def derivative(self) -> np.ndarray:
+        """(6,) (v1, v1, v1, v2, v2, v2)."""
+        return np.repeat([self.v1, self.v2], 3)
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        """(6,) (km1, km1, km1, km2, km2, km2)."""
+        return np.repeat([self.km1, self.km2], 3)
+
+
+@dataclass(frozen=True)
+class LawMatrices:
+    """Diagonal gain matrices of the law at a segment's nodes, each (n, 6) (their diagonals)."""
+
+    stiffness: np.ndarray  #: (Kse, Kbt): N, N m^2
+    damping: np.ndarray  #: (Bse, Bbt): N s, N m^2 s
+    inertia: np.ndarray  #: (rho A x3, rho I, rho I, rho 2I): kg/m, kg m
+    proportional: np.ndarray  #: Kp = p K
+    derivative: np.ndarray  #: Kv = v B
+    acceleration: np.ndarray  #: Km = km M
+
+
+@dataclass(frozen=True)
+class _Sample:
+    t: float
+    strain: np.ndarray
+    rate: np.ndarray
+
+
+def _as_state(name: str, value, n: int) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.shape != (n, 6):
+        raise ValueError(f"{name} must be ({n}, 6) for this segment's {n} nodes, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} has non-finite values")
+    return a
+
+
+class SegmentController:
+    """The law of one segment, from that segment's description alone (module docstring).
+
+    segment: the segment's own SegmentDescription; gains: ControlGains; timing: 'sampled' or
+    'implicit'; reference_rate: 'bdf' (default) or 'analytic'.
+    """
+
+    def __init__(self, segment: SegmentDescription, gains: ControlGains,
+                 timing: str = "sampled", reference_rate: str = "bdf") -> None:
+        if not isinstance(segment, SegmentDescription):
+            raise TypeError(f"segment must be a SegmentDescription, got {type(segment).__name__}")
+        if not isinstance(gains, ControlGains):
+            raise TypeError(f"gains must be ControlGains, got {type(gains).__name__}")
+        if timing not in TIMINGS:
+            raise ValueError(f"timing must be one of {TIMINGS}, got {timing!r}")
+        if reference_rate not in REFERENCE_RATES:
+            raise ValueError(f"reference_rate must be one of {REFERENCE_RATES}, got "
+                             f"{reference_rate!r}")
+        if segment.actuation_model not in ACTUATION_MODELS:
+            raise ValueError(f"segment {segment.segment}: actuation_model must be one of "
+                             f"{ACTUATION_MODELS}, got {segment.actuation_model!r}")
+        n = len(segment.nodes)
+        if n == 0 or len(segment.radius) != n:
+            raise ValueError(f"segment {segment.segment}: needs one radius per node, got "
+                             f"{len(segment.radius)} radii for {n} nodes")
+        radius = np.asarray(segment.radius, dtype=float)
+        if not np.all(np.isfinite(radius)) or np.any(radius <= 0.0):
+            raise ValueError(f"segment {segment.segment}: radii must be finite and > 0")
+        if not (math.isfinite(segment.damping_time) and segment.damping_time >= 0.0):
+            raise ValueError(f"segment {segment.segment}: damping_time must be finite and >= 0, "
+                             f"got {segment.damping_time}")
+        self._segment = segment
+        self._gains = gains
+        self._timing = timing
+        self._reference_rate = reference_rate
+        self._bdf = bdf_coefficients(segment.dt, segment.bdf_alpha)
+        self._time_tolerance = 1e-6 * segment.dt
+        self._history: list[_Sample] = []
+        self._history_restarts = 0
+
+    # ---- what the controller is -----------------------------------------------------------
+    @property
+    def segment(self) -> SegmentDescription:
+        return self._segment
+
+    @property
+    def nodes(self) -> tuple[int, ...]:
+        """Global node indices of this segment."""
+        return self._segment.nodes
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self._segment.nodes)
+
+    @property
+    def gains(self) -> ControlGains:
+        return self._gains
+
+    @property
+    def timing(self) -> str:
+        return self._timing
+
+    @property
+    def reference_rate(self) -> str:
+        return self._reference_rate
+
+    @property
+    def history_restarts(self) -> int:
+        """How often command() restarted the BDF reference history because reference_now did
+        not continue it (a missed or repeated-with-changes sample)."""
+        return self._history_restarts
+
+    @property
+    def actuation_model(self) -> str:
+        return self._segment.actuation_model
+
+    def matrices(self, area_scale=1.0) -> LawMatrices:
+        """The law's gain matrices at this segment's nodes for area_scale (scalar or (n,))."""
+        n = self.n_nodes
+        scale = np.asarray(area_scale, dtype=float)
+        if scale.ndim == 0:
+            scale = np.full(n, float(scale))
+        if scale.shape != (n,):
+            raise ValueError(f"area_scale must be a scalar or ({n},), got {scale.shape}")
+        if not np.all(np.isfinite(scale)) or np.any(scale <= 0.0):
+            raise ValueError("area_scale must be finite and > 0")
+        props = segment_section_properties(self._segment, scale)
+        stiffness = np.hstack([props.shear_extension_stiffness, props.bending_torsion_stiffness])
+        damping = np.hstack([props.shear_extension_damping, props.bending_torsion_damping])
+        inertia = np.hstack([np.repeat(props.mass_per_length[:, None], 3, axis=1),
+                             props.inertia_per_length])
+        g = self._gains
+        return LawMatrices(stiffness=stiffness, damping=damping, inertia=inertia,
+                           proportional=g.proportional * stiffness,
+                           derivative=g.derivative * damping,
+                           acceleration=g.acceleration * inertia)
+
+    # ---- reference history ----------------------------------------------------------------
+    def reset(self, reference: "SegmentReference | None" = None) -> None:
+        """Forget the reference history; with a reference, start it at rest on that sample
+        (use the reference at the plant's initial time t_0)."""
+        self._history = []
+        if reference is not None:
+            self._check_reference("reference", reference)
+            self._history.append(_Sample(reference.t, np.array(reference.strain, dtype=float),
+                                         np.zeros((self.n_nodes, 6))))
+
+    def law_rate(self, reference: "SegmentReference") -> np.ndarray:
+        """The reference strain rate (n, 6), 1/s, the law uses at reference.t (BDF-consistent
+        or analytic, per reference_rate); in 'bdf' mode this advances the history."""
+        self._check_reference("reference", reference)
+        return np.array(self._rate(reference))
+
+    def _rate(self, reference) -> np.ndarray:
+        if self._reference_rate == "analytic":
+            return np.asarray(reference.strain_rate, dtype=float)
+        t = reference.t
+        strain = np.asarray(reference.strain, dtype=float)
+        tol = self._time_tolerance
+        for i, sample in enumerate(self._history):
+            if abs(sample.t - t) <= tol:
+                if np.array_equal(sample.strain, strain):
+                    return sample.rate
+                if i != len(self._history) - 1:
+                    raise ValueError(
+                        f"segment {self._segment.segment}: a different reference for t = {t} s, "
+                        f"which is already in the history and followed by later samples")
+                del self._history[i]
+                break
+        if not self._history:
+            self._history.append(_Sample(t, strain.copy(), np.zeros((self.n_nodes, 6))))
+            return self._history[-1].rate
+        last = self._history[-1]
+        expected = last.t + self._segment.dt
+        if abs(t - expected) > tol:
+            raise ValueError(
+                f"segment {self._segment.segment}: BDF reference history is at t = {last.t} s; "
+                f"the next reference must be at t = {expected} s (one dt = {self._segment.dt} s "
+                f"later), got t = {t} s. Call reset() to restart the history.")
+        previous = self._history[-2].strain if len(self._history) >= 2 else last.strain
+        c = self._bdf
+        rate = c.c0 * strain + c.c1 * last.strain + c.c2 * previous + c.d1 * last.rate
+        self._history.append(_Sample(t, strain.copy(), rate))
+        del self._history[:-3]
+        return rate
+
+    # ---- the law --------------------------------------------------------------------------
+    def _check_reference(self, name: str, reference) -> None:
+        for attr in ("t", "nodes", "strain", "strain_rate", "strain_accel", "area_scale"):
+            if not hasattr(reference, attr):
+                raise TypeError(f"{name} must be a SegmentReference (missing .{attr})")
+        if tuple(int(k) for k in reference.nodes) != self.nodes:
+            raise ValueError(f"{name} is for nodes {tuple(reference.nodes)}, but segment "
+                             f"{self._segment.segment} owns nodes {self.nodes}")
+        if not math.isfinite(float(reference.t)):
+            raise ValueError(f"{name}.t must be finite")
+        n = self.n_nodes
+        for attr in ("strain", "strain_rate", "strain_accel"):
+            _as_state(f"{name}.{attr}", getattr(reference, attr), n)
+        area = np.asarray(reference.area_scale, dtype=float)
+        if area.shape != (n,) or not np.all(np.isfinite(area)) or np.any(area <= 0.0):
+            raise ValueError(f"{name}.area_scale must be ({n},), finite and > 0")
+
+    def _law(self, feedforward, feedback) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(offset, strain_gain, rate_gain) with the feedforward terms from ``feedforward``
+        (whose sections set the gains: they are the sections when the actuation acts) and the
+        PD set point from ``feedback``."""
+        mats = self.matrices(feedforward.area_scale)
+        ff_rate = self._rate(feedforward)
+        fb_rate = ff_rate if feedback is feedforward else self._rate_at(feedback)
+        offset = mats.acceleration * np.asarray(feedforward.strain_accel, dtype=float)
+        if self.actuation_model == "active_stress":
+            offset = offset + mats.stiffness * (np.asarray(feedforward.strain, dtype=float)
+                                                - UNDEFORMED_STRAIN) + mats.damping * ff_rate
+        offset = (offset + mats.proportional * np.asarray(feedback.strain, dtype=float)
+                  + mats.derivative * fb_rate)
+        return offset, mats.proportional.copy(), mats.derivative.copy()
+
+    def _rate_at(self, reference) -> np.ndarray:
+        """Rate of a reference already in the history (the feedback set point at t_i)."""
+        if self._reference_rate == "analytic":
+            return np.asarray(reference.strain_rate, dtype=float)
+        strain = np.asarray(reference.strain, dtype=float)
+        for sample in self._history:
+            if abs(sample.t - reference.t) <= self._time_tolerance:
+                if not np.array_equal(sample.strain, strain):
+                    raise ValueError(f"segment {self._segment.segment}: reference_now at "
+                                     f"t = {reference.t} s differs from the one in the history")
+                return sample.rate
+        raise ValueError(f"segment {self._segment.segment}: reference_now at t = {reference.t} s "
+                         f"is not in the BDF history")
+
+    def affine_law(self, reference: "SegmentReference") -> tuple[np.ndarray, np.ndarray,
+                                                                   np.ndarray]:
+        """The law at reference.t as a = offset - strain_gain * x - rate_gain * x_t.
+
+        reference: the reference at the time of the solve the actuation acts in (t_{i+1}).
+        Returns offset (n, 6) (N, N m or N/m, N m/m), strain_gain (n, 6) (N, N m^2), rate_gain
+        (n, 6) (N s, N m^2 s); strain_gain = p K and rate_gain = v B of the reference's sections.
+        """
+        self._check_reference("reference", reference)
+        return self._law(reference, reference)
+
+    def command(self, strain, strain_rate, reference_now: "SegmentReference",
+                reference_next: "SegmentReference") -> np.ndarray:
+        """Sampled-timing actuation (n, 6) to hold over t_i -> t_{i+1}.
+
+        strain, strain_rate: (n, 6) this segment's state at t_i (1, 1/m; per s);
+        reference_now: the reference at t_i (PD set point); reference_next: at t_{i+1}
+        (feedforward and the sections the gains use).
+        """
+        if self._timing != "sampled":
+            raise RuntimeError("command() is the sampled-timing law; in implicit timing pass "
+                               "affine_law(reference) to the simulator")
+        n = self.n_nodes
+        x = _as_state("strain", strain, n)
+        xt = _as_state("strain_rate", strain_rate, n)
+        self._check_reference("reference_now", reference_now)
+        self._check_reference("reference_next", reference_next)
+        if reference_next.t < reference_now.t - self._time_tolerance:
+            raise ValueError(f"reference_next (t = {reference_next.t} s) is before reference_now "
+                             f"(t = {reference_now.t} s)")
+        if self._reference_rate == "bdf":
+            try:
+                self._rate(reference_now)
+            except ValueError:
+                # a missed sample (or a new trajectory): restart at rest rather than stall
+                self.reset(reference_now)
+                self._history_restarts += 1
+        offset, strain_gain, rate_gain = self._law(reference_next, reference_now)
+        return offset - strain_gain * x - rate_gain * xt

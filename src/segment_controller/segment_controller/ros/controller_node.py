@@ -1,0 +1,194 @@
+"""Node ``segment_controller_<k>``: the decentralized law of one segment over DDS.
+
+Structurally local (DESIGN.md section 1): the law object is built from ``arm.segment(k)`` alone,
+and the node subscribes to nothing but its own ``<ns>/segment_<k>/state`` and
+``<ns>/segment_<k>/reference`` (plus /clock, for sim time). On each state sample (stamp t_i) it
+computes SegmentController.command(strain, rate, reference(t_i), reference(t_{i+1})) from the
+reference trajectory it holds and publishes ``<ns>/segment_<k>/command`` stamped t_i.
+
+Parameters: ``segment`` (1..n_segments), the gains ``p1 v1 p2 v2 km1 km2``, ``reference_rate``
+(bdf | analytic) and the shared run parameters (reference_gen.ros.RUN_PARAMETERS: arm, scenario,
+actuation, n_nodes, dt, amplitude_scale, namespace); run it with ``-p use_sim_time:=true``.
+Run: ``python -m segment_controller.ros.controller_node --ros-args -p segment:=3
+-r __node:=segment_controller_3 -r __ns:=/arm -p use_sim_time:=true``
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import fields
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from arm_interface import wire
+from arm_interface.ros_wire import (
+    WireError,
+    duration_ns,
+    pack_command,
+    qos_profile,
+    stamp_ns,
+    time_ns,
+    unpack_reference,
+    unpack_state,
+)
+from reference_gen.ros import declare_run_parameters, run_scenario
+from reference_gen.scenarios import SegmentReference
+from segment_controller.law import ControlGains, SegmentController
+
+#: a stamp and a reference sample time match within this (ns): stamps are round(t * 1e9)
+STAMP_TOLERANCE_NS = 1000
+
+
+class _Trajectory:
+    """One received reference window: integer-ns sample times and the (T, n, 6) arrays."""
+
+    def __init__(self, msg: JointTrajectory, nodes: tuple[int, ...]):
+        times, ref_nodes, strain, rate, accel = unpack_reference(msg)
+        if tuple(ref_nodes) != nodes:
+            raise WireError(f"reference covers nodes {ref_nodes}, this segment owns {nodes}")
+        start = time_ns(msg.header.stamp)
+        self.t_ns = np.array([start + duration_ns(p.time_from_start) for p in msg.points],
+                             dtype=np.int64)
+        self.strain = strain
+        self.rate = rate if rate is not None else np.zeros_like(strain)
+        self.accel = accel if accel is not None else np.zeros_like(strain)
+        self.nodes = nodes
+
+    def index(self, t_ns: int) -> int | None:
+        i = int(np.searchsorted(self.t_ns, t_ns - STAMP_TOLERANCE_NS))
+        if i < self.t_ns.size and abs(int(self.t_ns[i]) - t_ns) <= STAMP_TOLERANCE_NS:
+            return i
+        return None
+
+    def sample(self, i: int) -> SegmentReference:
+        strain = self.strain[i]
+        # the scenario's own area rule A/A0 = 1/|v_bar| (reference_gen.scenarios.reference)
+        area = 1.0 / np.linalg.norm(strain[:, :3], axis=1)
+        return SegmentReference(int(self.t_ns[i]) / 1e9, self.nodes, strain, self.rate[i],
+                                self.accel[i], area)
+
+
+class SegmentControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("segment_controller")
+        self.segment_index = int(self.declare_parameter("segment", 0).value)
+        defaults = ControlGains()
+        gains = {f.name: float(self.declare_parameter(f.name, float(getattr(defaults, f.name))).value)
+                 for f in fields(ControlGains)}
+        reference_rate = str(self.declare_parameter("reference_rate", "bdf").value)
+        self.params = declare_run_parameters(self)
+        arm = run_scenario(self.params).arm
+        if not 1 <= self.segment_index <= arm.n_segments:
+            raise ValueError(f"parameter 'segment' must be in 1..{arm.n_segments}, got "
+                             f"{self.segment_index}")
+        # the only part of the arm this controller is given: its own sections
+        self.controller = SegmentController(arm.segment(self.segment_index),
+                                            ControlGains.from_mapping(gains), "sampled",
+                                            reference_rate)
+        del arm
+        self.nodes = tuple(self.controller.nodes)
+        ns, k = self.params.namespace, self.segment_index
+        self.trajectories: list[_Trajectory] = []  # newest last, at most 2
+        self.last_stamp_ns: int | None = None
+        self.answered = 0
+        self.skipped = 0
+        self.command_msg = JointState()
+        self.pub = self.create_publisher(JointState, wire.command_topic(k, ns), qos_profile("command"))
+        self.create_subscription(JointTrajectory, wire.reference_topic(k, ns), self._on_reference,
+                                 qos_profile("reference"))
+        self.state_subscription = None
+        self.reference_received = Future()
+        self.get_logger().info(f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, gains {gains}")
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        try:
+            trajectory = _Trajectory(msg, self.nodes)
+        except (WireError, ValueError) as exc:
+            self.get_logger().error(f"rejected reference: {exc}")
+            return
+        self.trajectories = (self.trajectories + [trajectory])[-2:]
+        if not self.reference_received.done():
+            self.reference_received.set_result(True)
+
+    def subscribe_state(self) -> None:
+        """Subscribe to the own state topic: called once the reference is held, so a simulator
+        that sees this subscription matched knows the controller can answer step 0."""
+        if self.state_subscription is None:
+            self.state_subscription = self.create_subscription(
+                JointState, wire.state_topic(self.segment_index, self.params.namespace),
+                self._on_state, qos_profile("state"))
+
+    def _lookup(self, t_ns: int) -> SegmentReference | None:
+        for trajectory in reversed(self.trajectories):
+            i = trajectory.index(t_ns)
+            if i is not None:
+                return trajectory.sample(i)
+        return None
+
+    def _on_state(self, msg: JointState) -> None:
+        t_ns = stamp_ns(msg)
+        if self.last_stamp_ns is not None and t_ns <= self.last_stamp_ns:
+            return  # a repeated or out-of-order sample: the law's reference history moves forward
+        try:
+            t, nodes, strain, rate = unpack_state(msg)
+            if nodes != self.nodes:
+                raise WireError(f"state covers nodes {nodes}, this segment owns {self.nodes}")
+        except WireError as exc:
+            self.get_logger().error(f"rejected state at t = {t_ns / 1e9:.6f} s: {exc}")
+            return
+        now = self._lookup(t_ns)
+        nxt = None
+        if now is not None:
+            dt_ns = wire.seconds_to_nanoseconds(self.controller.segment.dt)
+            nxt = self._lookup(t_ns + dt_ns)
+        if now is None or nxt is None:
+            self.skipped += 1
+            self.get_logger().warning(
+                f"no reference for t = {t / 1.0:.6f} s and the next sample: not answering",
+                throttle_duration_sec=1.0)
+            return
+        try:
+            actuation = self.controller.command(strain, rate, now, nxt)
+        except ValueError as exc:
+            self.get_logger().error(f"law failed at t = {t:.6f} s: {exc}")
+            return
+        self.last_stamp_ns = t_ns
+        # stamped with the state's own stamp (exact nanoseconds) so the simulator can match it
+        pack_command(0.0, self.nodes, actuation, self.command_msg)
+        self.command_msg.header.stamp = msg.header.stamp
+        self.pub.publish(self.command_msg)
+        self.answered += 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=sys.argv if argv is None else argv)
+    node = None
+    code = 0
+    try:
+        node = SegmentControllerNode()
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+        executor.add_node(node)
+        executor.spin_until_future_complete(node.reference_received)
+        if node.reference_received.done():
+            node.subscribe_state()
+            executor.spin()
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    except Exception as exc:  # bad parameters or arm: a clear message and a non-zero exit
+        print(f"segment_controller: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

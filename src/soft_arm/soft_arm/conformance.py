@@ -1,0 +1,704 @@
+"""`soft-arm conformance --driver EXE`: check a driver (simulator, replay, real hardware) against the
+wire contract of docs/hardware_driver.md, without any controller of ours.
+
+The suite starts the driver as a subprocess (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, its own
+``ROS_DOMAIN_ID``) and itself plays the eight segment controllers and the recorder (rclpy, in this
+process). One run of a few dozen lockstep steps exercises every check:
+
+- steps 0 .. S-1: nominal; every controller answers each state with a zero command stamped with the
+  state's stamp, except that the last segment answers step ``DELAY_STEP`` ``DELAY_S`` late (lockstep
+  must wait for it) and at step S // 2 two segments first send malformed commands (NaN, wrong
+  length, unknown names, a stale stamp), then the good one;
+- from step S on, segment ``SILENT_SEGMENT`` stops answering: after its bounded wait the driver must
+  count it failed and keep stepping.
+
+Checks are named (``CHECKS``); each passes or fails with a reason. ``run_conformance`` returns a
+:class:`ConformanceReport`; ``main`` prints its table and exits 1 if any check failed.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from arm_interface import wire
+
+#: a command line starting the simulator node with this interpreter
+DEFAULT_DRIVER = f"{shlex.quote(sys.executable)} -m cosserat_sim.ros.simulator_node"
+
+CHECKS: tuple[tuple[str, str], ...] = (
+    ("driver_starts", "the driver advertises every segment's state topic"),
+    ("state_topics", "state topics: sensor_msgs/JointState, reliable, volatile"),
+    ("command_topics", "the driver subscribes to every command topic (JointState, QoS-compatible)"),
+    ("waits_for_subscribers", "no state lost before the controllers and the recorder match: first stamp 0"),
+    ("joint_names", "names are exactly the segment's nodes x (vx vy vz ux uy uz), in order"),
+    ("stamps", "stamps 0, dt, 2 dt, ... on every segment, no gap, no repeat"),
+    ("values_finite", "position and velocity: 6 per node, finite"),
+    ("clock", "/clock published, non-decreasing, consistent with the state stamps"),
+    ("lockstep", "the next state never comes before every segment answered (one answer 0.3 s late)"),
+    ("bad_commands_survive", "NaN / wrong length / unknown names / stale stamp: the driver keeps stepping"),
+    ("bad_commands_counted", "the rejected commands are counted on /diagnostics"),
+    ("failed_segment", "a segment that stops answering: bounded wait, then the driver keeps stepping"),
+    ("failed_segment_reported", "the silent segment is reported failed on /diagnostics"),
+    ("diagnostics", "/diagnostics published with the driver keys (step, failed_segments, ...)"),
+    ("shutdown", "the driver is still running at the end and exits within 10 s of SIGINT"),
+)
+
+DELAY_STEP = 2
+DELAY_S = 0.3
+SILENT_SEGMENT = 3
+BAD_SEGMENTS = (1, 2)
+BAD_KINDS = ("nan", "wrong_length", "unknown_names", "stale")
+STAMP_TOLERANCE_NS = 1000  #: 1 us: stamps are integer ns of i * dt
+#: node names of the roles the suite plays (the real nodes' names; a driver may match on them)
+CONTROLLER_NODE = "segment_controller_{k}"
+RECORDER_NODE = "recorder"
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    name: str
+    passed: bool
+    reason: str
+
+
+@dataclass
+class ConformanceReport:
+    """Outcome of one conformance run: one CheckResult per entry of CHECKS, in order."""
+
+    driver: str
+    arm: str
+    checks: list[CheckResult] = field(default_factory=list)
+    steps_seen: int = 0  #: states (of segment 1) received
+    wall_time_s: float = 0.0
+    driver_log: str = ""  #: tail of the driver's stderr
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.checks) and all(c.passed for c in self.checks)
+
+    @property
+    def failed(self) -> list[CheckResult]:
+        return [c for c in self.checks if not c.passed]
+
+    def check(self, name: str) -> CheckResult:
+        for c in self.checks:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def table(self) -> str:
+        width = max(len(n) for n, _ in CHECKS)
+        lines = [f"conformance of: {self.driver}  (arm {self.arm}, {self.steps_seen} steps, "
+                 f"{self.wall_time_s:.1f} s)", f"{'check':<{width}}  result  reason", "-" * (width + 60)]
+        for c in self.checks:
+            lines.append(f"{c.name:<{width}}  {'PASS' if c.passed else 'FAIL':<6}  {c.reason}")
+        n_fail = len(self.failed)
+        lines.append(f"{len(self.checks) - n_fail}/{len(self.checks)} checks passed")
+        return "\n".join(lines)
+
+
+@dataclass
+class _State:
+    wall: float  #: time.monotonic() at the callback, s
+    stamp: int  #: ns
+    names: list[str]
+    position: np.ndarray
+    velocity: np.ndarray
+
+
+class _Harness:
+    """The eight controllers and the recorder, as rclpy nodes of one context (one DDS participant).
+
+    Callbacks run on one executor thread; delayed answers go out from timer threads.
+    """
+
+    def __init__(self, context, arm, namespace: str, steps: int):
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        self.arm = arm
+        self.ns = namespace
+        self.steps = steps
+        self.dt_ns = wire.seconds_to_nanoseconds(arm.dt)
+        self.segments = list(range(1, arm.n_segments + 1))
+        self.nodes = {k: tuple(int(j) for j in arm.segment_nodes(k)) for k in self.segments}
+        self.lock = threading.Lock()
+        self.states: dict[int, list[_State]] = {k: [] for k in self.segments}
+        self.recorded: dict[str, list[int]] = {}  #: recorder: topic -> receive count (as a list of ns)
+        self.recorder_first_stamp: dict[int, int] = {}
+        self.sent: dict[tuple[int, int], float] = {}  #: (step, segment) -> wall time the answer left
+        self.clock: list[int] = []
+        self.diagnostics: list[tuple[float, object]] = []  #: (wall, DiagnosticArray)
+        self.silent_from = steps
+        self.errors: list[str] = []
+        self.context = context
+        self.executor = SingleThreadedExecutor(context=context)
+        self.controllers = {k: Node(CONTROLLER_NODE.format(k=k), namespace=wire.normalize_namespace(namespace) or "/",
+                                    context=context) for k in self.segments}
+        self.recorder = Node(RECORDER_NODE, namespace=wire.normalize_namespace(namespace) or "/", context=context)
+        self.observer = Node("conformance", context=context)
+        self.cmd_pubs = {}
+        for node in (*self.controllers.values(), self.recorder, self.observer):
+            self.executor.add_node(node)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop and self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception as exc:  # a callback error must fail a check, not hang the suite
+                self.errors.append(f"{type(exc).__name__}: {exc}")
+
+    # ---- setup ------------------------------------------------------------------------------
+    def subscribe_controllers(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+
+        from arm_interface.ros_wire import qos_profile
+
+        for k, node in self.controllers.items():
+            self.cmd_pubs[k] = node.create_publisher(JointState, wire.command_topic(k, self.ns),
+                                                     qos_profile("command"))
+            node.create_subscription(JointState, wire.state_topic(k, self.ns),
+                                     lambda msg, k=k: self._on_state(k, msg), qos_profile("state", 100))
+        self.observer.create_subscription(Clock, wire.CLOCK_TOPIC, self._on_clock, qos_profile("clock", 1000))
+        self.observer.create_subscription(DiagnosticArray, wire.DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                          qos_profile("diagnostics", 1000))
+
+    def subscribe_recorder(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+
+        from arm_interface.ros_wire import qos_profile
+
+        for k in self.segments:
+            for kind, topic in (("state", wire.state_topic(k, self.ns)), ("command", wire.command_topic(k, self.ns))):
+                self.recorder.create_subscription(JointState, topic,
+                                                  lambda raw, t=topic, k=k, kind=kind: self._on_record(t, k, kind, raw),
+                                                  qos_profile(kind, 100), raw=True)
+        self.recorder.create_subscription(Clock, wire.CLOCK_TOPIC, lambda raw: self._on_record(wire.CLOCK_TOPIC, 0, "clock", raw),
+                                          qos_profile("clock", 100), raw=True)
+        self.recorder.create_subscription(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
+                                          lambda raw: self._on_record(wire.DIAGNOSTICS_TOPIC, 0, "diagnostics", raw),
+                                          qos_profile("diagnostics", 100), raw=True)
+
+    # ---- callbacks --------------------------------------------------------------------------
+    def _on_record(self, topic: str, k: int, kind: str, raw: bytes) -> None:
+        with self.lock:
+            self.recorded.setdefault(topic, []).append(len(raw))
+            if kind == "state" and k not in self.recorder_first_stamp:
+                from rclpy.serialization import deserialize_message
+                from sensor_msgs.msg import JointState
+
+                from arm_interface.ros_wire import stamp_ns
+
+                self.recorder_first_stamp[k] = stamp_ns(deserialize_message(raw, JointState))
+
+    def _on_clock(self, msg) -> None:
+        with self.lock:
+            self.clock.append(msg.clock.sec * wire.NS_PER_S + msg.clock.nanosec)
+
+    def _on_diagnostics(self, msg) -> None:
+        with self.lock:
+            self.diagnostics.append((time.monotonic(), msg))
+
+    def _on_state(self, k: int, msg) -> None:
+        from arm_interface.ros_wire import stamp_ns
+
+        now = time.monotonic()
+        stamp = stamp_ns(msg)
+        with self.lock:
+            self.states[k].append(_State(now, stamp, list(msg.name), np.array(msg.position, dtype=float),
+                                         np.array(msg.velocity, dtype=float)))
+        step = int(round(stamp / self.dt_ns)) if self.dt_ns > 0 else 0
+        if k == SILENT_SEGMENT and step >= self.silent_from:
+            return
+        if step == self.steps // 2 and k in BAD_SEGMENTS:
+            for kind in BAD_KINDS:
+                self.cmd_pubs[k].publish(self._bad_command(k, stamp, kind))
+        if step == DELAY_STEP and k == self.segments[-1]:
+            threading.Timer(DELAY_S, self._answer, args=(k, stamp, step)).start()
+            return
+        self._answer(k, stamp, step)
+
+    def _answer(self, k: int, stamp: int, step: int) -> None:
+        from arm_interface.ros_wire import pack_command
+
+        msg = pack_command(stamp / 1e9, self.nodes[k], np.zeros((len(self.nodes[k]), 6)))
+        from arm_interface.ros_wire import time_msg_from_ns
+
+        time_msg_from_ns(stamp, msg.header.stamp)  # exactly the state's stamp, not via float seconds
+        try:
+            self.cmd_pubs[k].publish(msg)
+        except Exception as exc:  # context shut down while a delayed answer was pending
+            self.errors.append(f"publish: {exc}")
+            return
+        with self.lock:
+            self.sent.setdefault((step, k), time.monotonic())
+
+    def _bad_command(self, k: int, stamp: int, kind: str):
+        import array
+
+        from sensor_msgs.msg import JointState
+
+        from arm_interface.ros_wire import time_msg_from_ns
+
+        nodes = self.nodes[k]
+        msg = JointState()
+        msg.name = wire.actuation_names(nodes)
+        effort = np.zeros(6 * len(nodes))
+        time_msg_from_ns(stamp, msg.header.stamp)
+        if kind == "nan":
+            effort[3] = math.nan
+            effort[7] = math.inf
+        elif kind == "wrong_length":
+            effort = effort[:-1]
+        elif kind == "unknown_names":
+            msg.name = wire.actuation_names([j + 1000 for j in nodes])
+        elif kind == "stale":
+            time_msg_from_ns(stamp - self.dt_ns, msg.header.stamp)
+            effort[:] = 1e-3
+        msg.effort = array.array("d", effort.tobytes())
+        return msg
+
+    # ---- queries ----------------------------------------------------------------------------
+    def max_step(self, segments=None) -> int:
+        """Highest step index received on all of ``segments`` (-1: none yet)."""
+        with self.lock:
+            seg = self.segments if segments is None else segments
+            return min((round(self.states[k][-1].stamp / self.dt_ns) if self.states[k] else -1) for k in seg)
+
+    def last_state_wall(self) -> float:
+        with self.lock:
+            return max((s[-1].wall for s in self.states.values() if s), default=0.0)
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(timeout=5)
+        for node in (*self.controllers.values(), self.recorder, self.observer):
+            node.destroy_node()
+        self.executor.shutdown(timeout_sec=1)
+
+
+# ---- the run ----------------------------------------------------------------------------------
+def driver_command(driver_cmd: str | Sequence[str], arm: str, namespace: str, command_timeout: float,
+                   duration: float) -> list[str]:
+    """The driver's argv: its command line plus the contract's parameters (hardware_driver.md)."""
+    argv = shlex.split(driver_cmd) if isinstance(driver_cmd, str) else list(driver_cmd)
+    return argv + ["--ros-args", "-p", f"arm:={arm}", "-p", f"namespace:={namespace}",
+                   "-p", "mode:=lockstep", "-p", f"command_timeout_s:={float(command_timeout)!r}",
+                   "-p", f"duration:={float(duration)!r}"]
+
+
+def _tail(path: Path, n: int = 3000) -> str:
+    try:
+        return path.read_text(errors="replace")[-n:]
+    except OSError:
+        return ""
+
+
+def _wait(pred, timeout: float, proc: subprocess.Popen | None = None, poll: float = 0.02) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        if proc is not None and proc.poll() is not None:
+            return bool(pred())
+        time.sleep(poll)
+    return bool(pred())
+
+
+def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: str = "hydrogel",
+                    domain_id: int = 71, steps: int = 24, namespace: str = wire.DEFAULT_NAMESPACE,
+                    command_timeout: float = 0.6, startup_timeout: float = 120.0,
+                    grace_s: float = 1.5, extra_env: dict[str, str] | None = None) -> ConformanceReport:
+    """Run the conformance suite against a driver command line.
+
+    driver_cmd: the driver's command line (string, shell-split, or argv list); the suite appends
+    ``--ros-args -p arm:=.. -p namespace:=.. -p mode:=lockstep -p command_timeout_s:=.. -p duration:=..``
+    (duration: long enough that the driver is still stepping when the suite stops it).
+    arm: preset name or YAML path (the driver and the suite must agree on the segments and dt).
+    steps: nominal lockstep steps S (>= 8) before the silent-segment phase.
+    command_timeout: the bounded lockstep wait asked of the driver, s.
+    startup_timeout: how long the driver may take to advertise its state topics, s.
+    grace_s: how long the suite waits after the driver advertises before subscribing, s (a driver
+    that does not wait for its subscribers has lost its first states by then).
+    """
+    import rclpy
+
+    from arm_interface.config import load_arm
+
+    if steps < 8:
+        raise ValueError(f"steps must be >= 8, got {steps}")
+    t_start = time.monotonic()
+    desc = load_arm(arm)
+    text = driver_cmd if isinstance(driver_cmd, str) else shlex.join(driver_cmd)
+    report = ConformanceReport(driver=text, arm=arm)
+    results: dict[str, tuple[bool, str]] = {}
+    duration = 3600.0
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.update(extra_env or {})
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # for this process's own participant
+    log_dir = Path(tempfile.mkdtemp(prefix="soft_arm_conformance_"))
+    err_path = log_dir / "driver.stderr"
+    with open(log_dir / "driver.stdout", "wb") as out, open(err_path, "wb") as err:
+        proc = subprocess.Popen(driver_command(driver_cmd, arm, namespace, command_timeout, duration),
+                                env=env, stdout=out, stderr=err, start_new_session=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    harness = None
+    try:
+        harness = _Harness(context, desc, namespace, steps)
+        _exercise(harness, proc, desc, namespace, steps, command_timeout, startup_timeout, grace_s, results)
+    finally:
+        results["shutdown"] = _stop_driver(proc)
+        if harness is not None:
+            harness.close()
+        rclpy.try_shutdown(context=context)
+    report.driver_log = _tail(err_path)
+    if harness is not None and harness.errors:
+        report.driver_log = "suite callback errors: " + "; ".join(harness.errors[:3]) + "\n" + report.driver_log
+    for name, _ in CHECKS:
+        ok, reason = results.get(name, (False, "not reached (an earlier stage failed)"))
+        report.checks.append(CheckResult(name, ok, reason))
+    report.steps_seen = len(harness.states[1]) if harness is not None else 0
+    report.wall_time_s = time.monotonic() - t_start
+    return report
+
+
+def _stop_driver(proc: subprocess.Popen) -> tuple[bool, str]:
+    if proc.poll() is not None:
+        return False, f"the driver had already exited (code {proc.returncode}) before SIGINT"
+    proc.send_signal(signal.SIGINT)
+    try:
+        code = proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+        return False, "the driver did not exit within 10 s of SIGINT (killed)"
+    return True, f"exited with code {code} after SIGINT"
+
+
+def _exercise(h: _Harness, proc, desc, ns, steps, command_timeout, startup_timeout, grace_s, results) -> None:
+    """Drive the phases and fill ``results`` (check name -> (passed, reason))."""
+    probe = h.observer
+    state_topics = {k: wire.state_topic(k, ns) for k in h.segments}
+
+    def advertised() -> bool:
+        return all(probe.get_publishers_info_by_topic(t) for t in state_topics.values())
+
+    if not _wait(advertised, startup_timeout, proc):
+        why = (f"driver exited with code {proc.returncode}" if proc.poll() is not None
+               else f"no publisher on {[t for t in state_topics.values() if not probe.get_publishers_info_by_topic(t)][:3]} "
+                    f"after {startup_timeout:.0f} s")
+        results["driver_starts"] = (False, why)
+        return
+    results["driver_starts"] = (True, f"{len(state_topics)} state topics advertised")
+    _check_endpoints(h, ns, results)
+
+    time.sleep(grace_s)  # a driver that does not wait for subscribers starts stepping now
+    h.subscribe_controllers()
+    time.sleep(0.5)  # controllers matched, recorder not yet: the driver must still wait
+    h.subscribe_recorder()
+
+    stall = max(10.0, 6.0 * command_timeout)
+
+    started = time.monotonic()
+
+    def progress_wait(target: int, segments=None) -> bool:
+        """Wait until step ``target`` is received on ``segments``; False on a stall or an exit."""
+        while h.max_step(segments) < target:
+            last = h.last_state_wall()
+            if proc.poll() is not None:
+                return False
+            if time.monotonic() - (last or started) > (stall if last else startup_timeout):
+                return False
+            time.sleep(0.02)
+        return True
+
+    nominal_ok = progress_wait(steps - 1)
+    others = [k for k in h.segments if k != SILENT_SEGMENT]
+    extra = 3
+    silent_ok = nominal_ok and progress_wait(steps + extra, others)
+    if silent_ok:  # diagnostics come at their own period: wait (stepping on) for the evidence
+        _wait(lambda: _reported_failed(h) and _rejections(h)[0] >= 3 * len(BAD_SEGMENTS), 5.0, proc)
+    _evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok, results)
+
+
+def _check_endpoints(h: _Harness, ns: str, results) -> None:
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    bad = []
+    for k in h.segments:
+        for info in h.observer.get_publishers_info_by_topic(wire.state_topic(k, ns)):
+            q = info.qos_profile
+            if info.topic_type != wire.STATE_TYPE:
+                bad.append(f"segment {k}: type {info.topic_type}")
+            if q.reliability != ReliabilityPolicy.RELIABLE:
+                bad.append(f"segment {k}: reliability {q.reliability.name}")
+            if q.durability != DurabilityPolicy.VOLATILE:
+                bad.append(f"segment {k}: durability {q.durability.name}")
+    results["state_topics"] = (not bad, "; ".join(bad[:4]) or "JointState, reliable, volatile on every segment")
+
+    def subscribed() -> bool:
+        return all(h.observer.get_subscriptions_info_by_topic(wire.command_topic(k, ns)) for k in h.segments)
+
+    _wait(subscribed, 5.0)
+    bad = []
+    for k in h.segments:
+        infos = h.observer.get_subscriptions_info_by_topic(wire.command_topic(k, ns))
+        if not infos:
+            bad.append(f"segment {k}: nobody subscribes to {wire.command_topic(k, ns)}")
+        for info in infos:
+            if info.topic_type != wire.COMMAND_TYPE:
+                bad.append(f"segment {k}: type {info.topic_type}")
+            if info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+                bad.append(f"segment {k}: transient-local reader does not match volatile commands")
+    results["command_topics"] = (not bad, "; ".join(bad[:4]) or "JointState readers on every command topic")
+
+
+#: keys every driver status on /diagnostics carries (docs/hardware_driver.md)
+DIAGNOSTIC_KEYS = ("step", "failed_segments", "command_timeouts", "rejected_commands", "late_commands")
+
+
+def _driver_statuses(h: _Harness):
+    """(wall time, DiagnosticStatus, {key: value}) of every status carrying the driver keys."""
+    with h.lock:
+        items = [(w, st) for w, arr in h.diagnostics for st in arr.status]
+    out = []
+    for w, st in items:
+        values = {kv.key: kv.value for kv in st.values}
+        if "failed_segments" in values or "rejected_commands" in values:
+            out.append((w, st, values))
+    return out
+
+
+def _segment_list(text: str) -> set[int]:
+    return {int(x) for x in re.findall(r"[0-9]+", text or "")}
+
+
+def _timeouts(text: str) -> dict[int, int]:
+    return {int(k): int(n) for k, n in re.findall(r"([0-9]+):([0-9]+)", text or "")}
+
+
+def _reported_failed(h: _Harness) -> str | None:
+    """The status that reports SILENT_SEGMENT failed (level >= WARN), as text, or None."""
+    for _, st, v in _driver_statuses(h):
+        failed = SILENT_SEGMENT in _segment_list(v.get("failed_segments", ""))
+        timed_out = _timeouts(v.get("command_timeouts", "")).get(SILENT_SEGMENT, 0) > 0
+        if _level(st) >= 1 and (failed or timed_out):
+            return (f"{st.name!r} level {_level(st)}: failed_segments={v.get('failed_segments', '')!r}, "
+                    f"command_timeouts={v.get('command_timeouts', '')!r}")
+    return None
+
+
+def _rejections(h: _Harness) -> tuple[float, float]:
+    """Highest (rejected_commands, late_commands) reported."""
+    rej = late = 0.0
+    for _, _, v in _driver_statuses(h):
+        rej = max(rej, _number(v.get("rejected_commands", "")) or 0.0)
+        late = max(late, _number(v.get("late_commands", "")) or 0.0)
+    return rej, late
+
+
+def _level(st) -> int:
+    lv = st.level
+    return int.from_bytes(lv, "little") if isinstance(lv, (bytes, bytearray)) else int(lv)
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def _evaluate(h: _Harness, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok, results) -> None:
+    dt_ns = h.dt_ns
+    with h.lock:
+        states = {k: list(v) for k, v in h.states.items()}
+        clock = list(h.clock)
+        sent = dict(h.sent)
+        recorder_first = dict(h.recorder_first_stamp)
+    alive = proc.poll() is None
+
+    # waits_for_subscribers
+    first = {k: (v[0].stamp if v else None) for k, v in states.items()}
+    lost = {k: s for k, s in first.items() if s != 0}
+    rec_lost = {k: recorder_first.get(k) for k in h.segments if recorder_first.get(k) != 0}
+    if lost:
+        results["waits_for_subscribers"] = (False, "first state stamps (ns) not 0: " + ", ".join(
+            f"segment {k}: {s}" for k, s in list(lost.items())[:4]))
+    elif rec_lost:
+        results["waits_for_subscribers"] = (False, "the recorder (matched last) missed the first states: " + ", ".join(
+            f"segment {k}: first {s}" for k, s in list(rec_lost.items())[:4]))
+    else:
+        results["waits_for_subscribers"] = (True, "every controller and the recorder got the state at t = 0")
+
+    # joint_names, values_finite
+    bad_names, bad_values = [], []
+    for k, v in states.items():
+        expected = wire.strain_names(h.nodes[k])
+        for s in v:
+            if s.names != expected and not bad_names[-1:] == [k]:
+                bad_names.append(f"segment {k} at t = {s.stamp / 1e9:g}: {s.names[:3]}... expected {expected[:3]}...")
+                break
+        for s in v:
+            n = 6 * len(h.nodes[k])
+            if s.position.size != n or s.velocity.size != n:
+                bad_values.append(f"segment {k}: {s.position.size} positions, {s.velocity.size} velocities, expected {n}")
+                break
+            if not (np.isfinite(s.position).all() and np.isfinite(s.velocity).all()):
+                bad_values.append(f"segment {k} at t = {s.stamp / 1e9:g}: NaN/Inf")
+                break
+    n_states = sum(len(v) for v in states.values())
+    if not n_states:
+        results["joint_names"] = results["values_finite"] = (False, "no state received")
+    else:
+        results["joint_names"] = (not bad_names, "; ".join(bad_names[:3]) or f"{n_states} states checked")
+        results["values_finite"] = (not bad_values, "; ".join(bad_values[:3]) or f"{n_states} states finite")
+
+    # stamps: 0, dt, 2dt ... (nanosecond grid of round(i * dt * 1e9), 1 us tolerance)
+    bad = []
+    for k, v in states.items():
+        st = np.array([s.stamp for s in v], dtype=np.int64)
+        if st.size == 0:
+            bad.append(f"segment {k}: no state")
+            continue
+        idx = np.arange(st.size) + int(round(st[0] / dt_ns))
+        expect = np.array([wire.seconds_to_nanoseconds(i * desc.dt) for i in idx], dtype=np.int64)
+        off = np.flatnonzero(np.abs(st - expect) > STAMP_TOLERANCE_NS)
+        if off.size:
+            i = off[0]
+            bad.append(f"segment {k}: state #{i} stamped {st[i] / 1e9:.9f} s, expected {expect[i] / 1e9:.9f} s")
+    if not nominal_ok:
+        bad.append(f"stepping stopped before step {steps - 1} (received up to step {h.max_step()})")
+    results["stamps"] = (not bad, "; ".join(bad[:3]) or f"consecutive multiples of dt = {desc.dt:g} s")
+
+    # clock
+    if not clock:
+        results["clock"] = (False, "no /clock message")
+    else:
+        c = np.array(clock, dtype=np.int64)
+        stamps = sorted({s.stamp for v in states.values() for s in v})
+        decreasing = np.flatnonzero(np.diff(c) < 0)
+        cs = np.sort(c)
+        far = []
+        for t in stamps:
+            j = np.searchsorted(cs, t)
+            near = min(abs(int(cs[m]) - t) for m in (j - 1, j) if 0 <= m < cs.size)
+            if near > dt_ns // 2:
+                far.append(t)
+        if decreasing.size:
+            i = decreasing[0]
+            results["clock"] = (False, f"/clock went back from {c[i] / 1e9:g} to {c[i + 1] / 1e9:g} s")
+        elif far:
+            results["clock"] = (False, f"{len(far)} state stamps (first {far[0] / 1e9:g} s) have no /clock "
+                                       f"value within dt/2")
+        else:
+            results["clock"] = (True, f"{c.size} /clock messages cover every state stamp")
+
+    # lockstep: state i+1 (any segment) after the last answer to state i (all segments answered)
+    violations, checked = [], 0
+    for i in range(0, steps - 1):
+        answers = [sent.get((i, k)) for k in h.segments]
+        nxt = [s.wall for v in states.values() for s in v if round(s.stamp / dt_ns) == i + 1]
+        if None in answers or not nxt:
+            continue
+        checked += 1
+        if min(nxt) < max(answers):
+            violations.append(f"step {i + 1} came {1e3 * (max(answers) - min(nxt)):.0f} ms before the last answer to step {i}")
+    if checked == 0:
+        results["lockstep"] = (False, "no complete step observed")
+    else:
+        delayed = sent.get((DELAY_STEP, h.segments[-1]))
+        results["lockstep"] = (not violations and delayed is not None,
+                               "; ".join(violations[:2]) or f"{checked} steps waited for all answers "
+                                                             f"(incl. one {DELAY_S:g} s late)")
+
+    # bad commands
+    bad_step = steps // 2
+    got_after = h.max_step() > bad_step
+    if got_after and (alive or silent_ok):
+        results["bad_commands_survive"] = (True, f"kept stepping after {len(BAD_KINDS)} bad commands at step {bad_step}")
+    else:
+        results["bad_commands_survive"] = (False, f"no state after step {bad_step} (driver "
+                                                  f"{'alive' if alive else f'exited, code {proc.returncode}'})")
+    rej, late = _rejections(h)
+    n_bad = len(BAD_SEGMENTS)
+    results["bad_commands_counted"] = (
+        rej >= 3 * n_bad and rej + late >= 4 * n_bad,
+        f"rejected_commands = {rej:g}, late_commands = {late:g} (sent {3 * n_bad} malformed: NaN/Inf, "
+        f"wrong length, unknown names; {n_bad} stale)")
+
+    # failed segment: kept stepping, and waited (bounded) before doing so
+    others = [k for k in h.segments if k != SILENT_SEGMENT]
+    ref = states[others[0]]
+    walls = {round(s.stamp / dt_ns): s.wall for s in ref}
+    if not silent_ok:
+        results["failed_segment"] = (False, f"after segment {SILENT_SEGMENT} went silent at step {steps} the driver "
+                                            f"reached step {h.max_step(others)}, not {steps + extra}")
+    elif steps in walls and steps + 1 in walls:
+        gap = walls[steps + 1] - walls[steps]
+        ok = gap >= 0.5 * command_timeout
+        results["failed_segment"] = (ok, f"waited {gap:.2f} s (timeout {command_timeout:g} s) at step {steps}, "
+                                         f"then stepped on to {h.max_step(others)}"
+                                     + ("" if ok else ": it did not wait for the missing answer"))
+    else:
+        results["failed_segment"] = (False, f"steps {steps}, {steps + 1} not both seen")
+    reported = _reported_failed(h)
+    results["failed_segment_reported"] = (
+        reported is not None, reported or f"no status with level >= WARN listing segment {SILENT_SEGMENT} in "
+                                          f"failed_segments or command_timeouts")
+
+    # diagnostics
+    with h.lock:
+        n_diag = len(h.diagnostics)
+    statuses = _driver_statuses(h)
+    missing = sorted({k for _, _, v in statuses for k in DIAGNOSTIC_KEYS if k not in v})
+    results["diagnostics"] = (
+        bool(statuses) and not missing,
+        f"{n_diag} DiagnosticArray messages, {len(statuses)} driver statuses"
+        + (f"; keys missing: {missing}" if missing else "") if n_diag else "no /diagnostics message")
+
+
+# ---- CLI --------------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="soft-arm conformance",
+                                description="Check a driver against the wire contract (docs/hardware_driver.md).")
+    p.add_argument("--driver", default=DEFAULT_DRIVER,
+                   help="command line starting the driver (default: the simulator node)")
+    p.add_argument("--arm", default="hydrogel", help="arm preset or YAML path (default hydrogel)")
+    p.add_argument("--domain-id", type=int, default=71, help="ROS_DOMAIN_ID of the run (default 71)")
+    p.add_argument("--steps", type=int, default=24, help="nominal lockstep steps (default 24, >= 8)")
+    p.add_argument("--namespace", default=wire.DEFAULT_NAMESPACE)
+    p.add_argument("--command-timeout", type=float, default=0.6, help="bounded lockstep wait asked of the driver, s")
+    args = p.parse_args(argv)
+    report = run_conformance(args.driver, arm=args.arm, domain_id=args.domain_id, steps=args.steps,
+                             namespace=args.namespace, command_timeout=args.command_timeout)
+    print(report.table())
+    if not report.passed and report.driver_log:
+        print("\ndriver stderr (tail):\n" + report.driver_log[-1500:])
+    return 0 if report.passed else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""Tracking metrics (DESIGN.md section 5): NRMSE per spatial node, averaged over nodes.
+
+NRMSE of one component at one node = RMSE over the run / (max - min of that node's reference);
+the scenario's figure is the mean over the nodes whose reference range is non-zero.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from arm_interface.wire import ACTUATION_COMPONENTS, STRAIN_COMPONENTS  # noqa: F401 (re-export)
+
+#: a reference range below this (in strain units, 1 or 1/m) counts as constant
+RANGE_FLOOR = 1e-12
+
+
+@dataclass(frozen=True)
+class ComponentNrmse:
+    """NRMSE of one strain component."""
+
+    component: str
+    mean_percent: float  #: mean over nodes with a non-zero reference range, %
+    per_node_percent: dict[int, float]  #: node index -> NRMSE %, nodes with non-zero range only
+
+    def as_dict(self) -> dict:
+        return {"mean_percent": self.mean_percent,
+                "per_node_percent": {str(k): v for k, v in self.per_node_percent.items()}}
+
+
+def nrmse(strain: np.ndarray, reference: np.ndarray, nodes: np.ndarray) -> dict[str, ComponentNrmse]:
+    """NRMSE of every strain component whose reference varies.
+
+    strain, reference: (T, M, 6) time series at M nodes; nodes: (M,) their global indices.
+    Returns {component name: ComponentNrmse} for the components with at least one node whose
+    reference range is non-zero.
+    """
+    strain = np.asarray(strain, dtype=float)
+    reference = np.asarray(reference, dtype=float)
+    if strain.shape != reference.shape or strain.ndim != 3 or strain.shape[2] != 6:
+        raise ValueError(f"strain and reference must both be (T, M, 6), got {strain.shape} and "
+                         f"{reference.shape}")
+    if strain.shape[0] == 0:
+        raise ValueError("no samples: the run has zero length")
+    rmse = np.sqrt(np.mean((strain - reference) ** 2, axis=0))  # (M, 6)
+    span = reference.max(axis=0) - reference.min(axis=0)  # (M, 6)
+    out: dict[str, ComponentNrmse] = {}
+    for c, name in enumerate(STRAIN_COMPONENTS):
+        varying = span[:, c] > RANGE_FLOOR
+        if not varying.any():
+            continue
+        per_node = 100.0 * rmse[varying, c] / span[varying, c]
+        out[name] = ComponentNrmse(
+            component=name,
+            mean_percent=float(per_node.mean()),
+            per_node_percent={int(n): float(v) for n, v in zip(np.asarray(nodes)[varying], per_node)},
+        )
+    return out
+
+
+def nrmse_by_segment(strain: np.ndarray, reference: np.ndarray, nodes: np.ndarray,
+                     segment_of_node) -> dict[int, dict[str, float]]:
+    """Mean NRMSE (%) per segment and component: {segment: {component: percent}}."""
+    nodes = np.asarray(nodes)
+    segments = np.array([segment_of_node(int(n)) for n in nodes])
+    out: dict[int, dict[str, float]] = {}
+    for k in sorted(set(segments.tolist())):
+        sel = segments == k
+        out[int(k)] = {c: v.mean_percent
+                       for c, v in nrmse(strain[:, sel], reference[:, sel], nodes[sel]).items()}
+    return out

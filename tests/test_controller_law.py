@@ -1,0 +1,329 @@
+"""segment_controller.law: the per-segment inverse-dynamics law (DESIGN.md section 4)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from arm_interface.description import (
+    ArmDescription,
+    Environment,
+    Material,
+    bdf_coefficients,
+)
+from reference_gen.scenarios import SegmentReference, get_scenario
+from segment_controller.law import ControlGains, SegmentController
+
+X_STAR = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+
+def hydrogel(**changes) -> ArmDescription:
+    arm = ArmDescription(name="hydrogel", length=0.045, base_radius=0.003, tip_radius=0.0005,
+                         material=Material(density=1300.0, youngs_modulus=0.6e6),
+                         environment=Environment(fluid_density=1000.0,
+                                                 drag_coefficients=(1.2, 1.2, 0.1)),
+                         damping_time=0.8)
+    return arm.replace(**changes)
+
+
+def by_hand_matrices(radius: np.ndarray, area_scale: np.ndarray, material: Material, tau: float):
+    """Kse, Kbt, Bse, Bbt (n, 6 stacked) from the textbook formulas, independently of the code."""
+    A = math.pi * radius**2 * area_scale
+    I = math.pi * radius**4 / 4 * area_scale**2
+    E, nu, a = material.youngs_modulus, material.poisson_ratio, material.shear_coefficient
+    G = E / (2 * (1 + nu))
+    K = np.stack([a * G * A, a * G * A, E * A, E * I, E * I, G * 2 * I], axis=1)
+    M = material.density * np.stack([A, A, A, I, I, 2 * I], axis=1)
+    return K, tau * K, M
+
+
+def reference_at(nodes, t, strain, rate=None, accel=None, area=None) -> SegmentReference:
+    n = len(nodes)
+    z = np.zeros((n, 6))
+    return SegmentReference(t, tuple(nodes), strain, z if rate is None else rate,
+                            z if accel is None else accel, np.ones(n) if area is None else area)
+
+
+def random_state(n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    return X_STAR + 0.1 * rng.standard_normal((n, 6)), rng.standard_normal((n, 6))
+
+
+def test_gains_follow_the_segments_own_sections():
+    arm = hydrogel()
+    seg = arm.segment(3)
+    scenario = get_scenario("bending", arm)
+    ref = scenario.segment_reference(3, 40.0)
+    ctl = SegmentController(seg, ControlGains(p1=0.7, v1=0.3, p2=1.1, v2=0.9, km1=2.0, km2=3.0),
+                            timing="implicit", reference_rate="analytic")
+    mats = ctl.matrices(ref.area_scale)
+    K, B, M = by_hand_matrices(np.asarray(seg.radius), ref.area_scale, arm.material, 0.8)
+    np.testing.assert_allclose(mats.stiffness, K, rtol=1e-13)
+    np.testing.assert_allclose(mats.damping, B, rtol=1e-13)
+    np.testing.assert_allclose(mats.inertia, M, rtol=1e-13)
+    p = np.array([0.7] * 3 + [1.1] * 3)
+    v = np.array([0.3] * 3 + [0.9] * 3)
+    offset, strain_gain, rate_gain = ctl.affine_law(ref)
+    np.testing.assert_allclose(strain_gain, p * K, rtol=1e-13)
+    np.testing.assert_allclose(rate_gain, v * B, rtol=1e-13)
+    want = (K * (ref.strain - X_STAR) + B * ref.strain_rate + np.repeat([2.0, 3.0], 3) * M
+            * ref.strain_accel + p * K * ref.strain + v * B * ref.strain_rate)
+    np.testing.assert_allclose(offset, want, rtol=1e-12)
+
+
+def test_controller_ignores_everything_outside_its_segment():
+    """Two arms that differ outside segment 4's own description (tip mass, gravity): the segment
+    controllers give identical outputs. A third arm with another taper changes them. (A linear
+    taper fixes every radius once two are fixed, so "another radius elsewhere" is tested per
+    node in test_each_node_uses_only_its_own_section.)"""
+    arm_a = hydrogel()
+    arm_b = hydrogel(tip_mass=0.01, environment=Environment(gravity=(9.81, 0.0, 0.0)))
+    arm_c = hydrogel(tip_radius=0.001)
+    seg_a, seg_b, seg_c = arm_a.segment(4), arm_b.segment(4), arm_c.segment(4)
+    assert seg_a == seg_b and seg_a.radius != seg_c.radius
+    gains = ControlGains()
+    scenario = get_scenario("bending", arm_a)
+    out = []
+    for seg in (seg_a, seg_b, seg_c):
+        ctl = SegmentController(seg, gains, timing="sampled")
+        x, xt = random_state(10, 1)
+        cmds = []
+        for i in range(5):
+            cmds.append(ctl.command(x, xt, scenario.segment_reference(4, i * 0.1),
+                                    scenario.segment_reference(4, (i + 1) * 0.1)))
+        out.append(np.array(cmds))
+    np.testing.assert_array_equal(out[0], out[1])
+    assert np.abs(out[0] - out[2]).max() > 1e-3 * np.abs(out[0]).max()
+
+
+def test_each_node_uses_only_its_own_section():
+    """Change the radius of every node of the segment except node j: row j is unchanged."""
+    arm = hydrogel()
+    seg = arm.segment(2)
+    j = 4
+    radius = np.array(seg.radius)
+    other = radius * 1.3
+    other[j] = radius[j]
+    seg_other = dataclasses.replace(seg, radius=tuple(other))
+    ref = get_scenario("torsion", arm).segment_reference(2, 17.0)
+    a = SegmentController(seg, ControlGains(km2=1.0), "implicit").affine_law(ref)
+    b = SegmentController(seg_other, ControlGains(km2=1.0), "implicit").affine_law(ref)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x[j], y[j])
+        rows = np.arange(10) != j
+        assert np.all(np.abs(x[rows] - y[rows]).max(axis=1) > 0)
+
+
+def test_gains_scale_with_area_and_area_squared():
+    seg = hydrogel().segment(5)
+    ctl = SegmentController(seg, ControlGains(p1=0.5, v1=0.5, p2=0.5, v2=0.5, km1=1, km2=1),
+                            "implicit", reference_rate="analytic")
+    nodes = seg.nodes
+    rng = np.random.default_rng(3)
+    strain, rate, accel = (X_STAR + rng.standard_normal((10, 6)), rng.standard_normal((10, 6)),
+                           rng.standard_normal((10, 6)))
+    base = ctl.affine_law(reference_at(nodes, 0.0, strain, rate, accel, np.ones(10)))
+    scale = np.linspace(0.5, 2.0, 10)
+    scaled = ctl.affine_law(reference_at(nodes, 0.0, strain, rate, accel, scale))
+    factor = np.hstack([np.repeat(scale[:, None], 3, 1), np.repeat(scale[:, None] ** 2, 3, 1)])
+    for b, s in zip(base, scaled):
+        np.testing.assert_allclose(s, factor * b, rtol=1e-12)
+
+
+def test_affine_law_and_command_agree():
+    arm = hydrogel()
+    seg = arm.segment(6)
+    scenario = get_scenario("shear", arm)
+    gains = ControlGains(p1=0.8, v1=0.4, p2=0.6, v2=0.2, km1=0.5)
+    x, xt = random_state(10, 7)
+    # same reference for now and next: command = offset - P x - D x_t
+    for rate_mode in ("bdf", "analytic"):
+        ref = scenario.segment_reference(6, 2.0)
+        offset, P, D = SegmentController(seg, gains, "implicit", rate_mode).affine_law(ref)
+        cmd = SegmentController(seg, gains, "sampled", rate_mode).command(x, xt, ref, ref)
+        np.testing.assert_allclose(cmd, offset - P * x - D * xt, rtol=1e-12, atol=1e-15)
+    # now != next: feedforward from next, PD on the error at now (analytic rates: by hand)
+    ref_now, ref_next = scenario.segment_reference(6, 2.0), scenario.segment_reference(6, 2.1)
+    ctl = SegmentController(seg, gains, "sampled", "analytic")
+    cmd = ctl.command(x, xt, ref_now, ref_next)
+    m = ctl.matrices(ref_next.area_scale)
+    want = (m.stiffness * (ref_next.strain - X_STAR) + m.damping * ref_next.strain_rate
+            + m.acceleration * ref_next.strain_accel
+            + m.proportional * (ref_now.strain - x) + m.derivative * (ref_now.strain_rate - xt))
+    np.testing.assert_allclose(cmd, want, rtol=1e-12)
+
+
+def test_segment_controller_has_exactly_its_nodes():
+    arm = hydrogel()
+    scenario = get_scenario("bending", arm)
+    for k in (1, 8):
+        ctl = SegmentController(arm.segment(k), ControlGains(), "implicit")
+        assert ctl.nodes == tuple(range(10 * (k - 1) + 1, 10 * k + 1))
+        for a in ctl.affine_law(scenario.segment_reference(k, 1.0)):
+            assert a.shape == (10, 6)
+    ctl = SegmentController(arm.segment(3), ControlGains(), "sampled")
+    with pytest.raises(ValueError, match="owns nodes"):
+        ctl.affine_law(scenario.segment_reference(4, 1.0))
+    with pytest.raises(ValueError, match="owns nodes"):
+        ctl.affine_law(scenario.arm_reference(1.0))
+    x, xt = random_state(10, 0)
+    with pytest.raises(ValueError, match=r"\(10, 6\)"):
+        ctl.command(np.zeros((80, 6)), np.zeros((80, 6)), scenario.segment_reference(3, 0.0),
+                    scenario.segment_reference(3, 0.1))
+
+
+@pytest.mark.parametrize("model", ["active_stress", "distributed_load"])
+def test_feedforward_only(model):
+    arm = hydrogel(actuation_model=model)
+    seg = arm.segment(7)
+    scenario = get_scenario("extension", arm)
+    ctl = SegmentController(seg, ControlGains(p1=0, v1=0, p2=0, v2=0), "implicit", "analytic")
+    ref = scenario.segment_reference(7, 33.0)
+    offset, P, D = ctl.affine_law(ref)
+    np.testing.assert_array_equal(P, 0.0)
+    np.testing.assert_array_equal(D, 0.0)
+    K, B, _ = by_hand_matrices(np.asarray(seg.radius), ref.area_scale, arm.material, 0.8)
+    if model == "active_stress":
+        np.testing.assert_allclose(offset, K * (ref.strain - X_STAR) + B * ref.strain_rate,
+                                   rtol=1e-13)
+        # the inverse constitutive law: at x = xbar the internal force R^T n vanishes
+        internal = K * (ref.strain - X_STAR) + B * ref.strain_rate - offset
+        assert np.abs(internal).max() <= 1e-12 * np.abs(offset).max()
+        assert np.abs(offset[:, 2]).max() > 0
+    else:
+        np.testing.assert_array_equal(offset, 0.0)  # eq. 10 has no feedforward with km = 0
+    sampled = SegmentController(seg, ControlGains(p1=0, v1=0, p2=0, v2=0), "sampled", "analytic")
+    x, xt = random_state(10, 5)
+    nxt = scenario.segment_reference(7, 33.1)
+    np.testing.assert_allclose(sampled.command(x, xt, ref, nxt),
+                               sampled.command(2 * x, -xt, ref, nxt), rtol=0, atol=0)
+
+
+def test_distributed_load_is_the_paper_literal_law():
+    arm = hydrogel(actuation_model="distributed_load")
+    seg = arm.segment(1)
+    ctl = SegmentController(seg, ControlGains(km1=1.5, km2=0.5), "implicit", "analytic")
+    ref = get_scenario("bending", arm).segment_reference(1, 10.0)
+    offset, P, D = ctl.affine_law(ref)
+    K, B, M = by_hand_matrices(np.asarray(seg.radius), ref.area_scale, arm.material, 0.8)
+    want = (np.repeat([1.5, 0.5], 3) * M * ref.strain_accel + B * ref.strain_rate + K * ref.strain)
+    np.testing.assert_allclose(offset, want, rtol=1e-12)
+    np.testing.assert_allclose(P, K, rtol=1e-13)
+    np.testing.assert_allclose(D, B, rtol=1e-13)
+
+
+@pytest.mark.parametrize("alpha", [0.0, -0.2])
+def test_bdf_rate_equals_analytic_for_a_linear_reference(alpha):
+    arm = hydrogel(bdf_alpha=alpha)
+    seg = arm.segment(2)
+    ctl = SegmentController(seg, ControlGains(), "implicit")
+    rng = np.random.default_rng(11)
+    a, b = rng.standard_normal((10, 6)), rng.standard_normal((10, 6))
+    errors = []
+    for i in range(40):
+        t = 5.0 + i * arm.dt
+        rate = ctl.law_rate(reference_at(seg.nodes, t, a + b * t, b))
+        errors.append(np.abs(rate - b).max())
+    assert errors[0] == pytest.approx(np.abs(b).max())  # at rest on the first sample
+    if alpha == 0.0:
+        assert max(errors[2:]) < 1e-10  # BDF2 is exact for linear data after two steps
+        assert errors[1] > 0.1
+    else:
+        assert errors[-1] < 1e-9 and errors[1] > 0.1  # the d1 transient decays as d1^i
+
+
+def test_bdf_rate_is_the_recursion_on_consecutive_samples():
+    arm = hydrogel(bdf_alpha=-0.3)
+    seg = arm.segment(4)
+    scenario = get_scenario("shear", arm)
+    c = bdf_coefficients(arm.dt, -0.3)
+    ctl = SegmentController(seg, ControlGains(), "sampled")
+    x, xt = random_state(10, 2)
+    prev2 = prev = scenario.segment_reference(4, 0.0).strain
+    rate = np.zeros((10, 6))
+    for i in range(1, 12):
+        now = scenario.segment_reference(4, (i - 1) * arm.dt)
+        nxt = scenario.segment_reference(4, i * arm.dt)
+        cmd = ctl.command(x, xt, now, nxt)
+        rate_now = rate
+        rate = c.c0 * nxt.strain + c.c1 * prev + c.c2 * prev2 + c.d1 * rate
+        prev2, prev = prev, nxt.strain
+        m = ctl.matrices(nxt.area_scale)
+        want = (m.stiffness * (nxt.strain - X_STAR) + m.damping * rate
+                + m.proportional * (now.strain - x) + m.derivative * (rate_now - xt))
+        np.testing.assert_allclose(cmd, want, rtol=1e-11)
+    # shear at omega dt = 2.2: the BDF and analytic rates differ by order one
+    assert np.abs(rate - nxt.strain_rate).max() > 0.3 * np.abs(nxt.strain_rate).max()
+
+
+def test_history_rules():
+    arm = hydrogel()
+    seg = arm.segment(1)
+    scenario = get_scenario("torsion", arm)
+    ctl = SegmentController(seg, ControlGains(), "implicit")
+    r0, r1 = scenario.segment_reference(1, 0.0), scenario.segment_reference(1, 0.1)
+    ctl.reset(r0)
+    first = ctl.affine_law(r1)
+    again = ctl.affine_law(r1)  # a repeated time (a solver retry) reuses its entry
+    for x, y in zip(first, again):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="one dt"):
+        ctl.affine_law(scenario.segment_reference(1, 0.3))
+    with pytest.raises(ValueError, match="one dt"):
+        ctl.affine_law(scenario.segment_reference(1, 0.05))
+    ctl.reset()
+    np.testing.assert_array_equal(ctl.law_rate(scenario.segment_reference(1, 0.3)), 0.0)
+
+
+def test_sampled_command_restarts_history_after_a_missed_sample():
+    arm = hydrogel()
+    seg = arm.segment(2)
+    scenario = get_scenario("shear", arm)
+    ref = [scenario.segment_reference(2, i * arm.dt) for i in range(8)]
+    x, xt = random_state(10, 9)
+    ctl = SegmentController(seg, ControlGains(), "sampled")
+    for i in range(3):
+        ctl.command(x, xt, ref[i], ref[i + 1])
+    assert ctl.history_restarts == 0
+    after_gap = ctl.command(x, xt, ref[5], ref[6])  # samples 4 and 5 were missed
+    assert ctl.history_restarts == 1
+    fresh = SegmentController(seg, ControlGains(), "sampled")
+    np.testing.assert_array_equal(after_gap, fresh.command(x, xt, ref[5], ref[6]))
+    np.testing.assert_array_equal(ctl.command(x, xt, ref[6], ref[7]),
+                                  fresh.command(x, xt, ref[6], ref[7]))
+    assert ctl.history_restarts == 1
+
+
+def test_bad_inputs_raise():
+    seg = hydrogel().segment(1)
+    for bad in (dict(p1=-1.0), dict(v2=math.nan), dict(km1=math.inf), dict(p2="1")):
+        with pytest.raises(ValueError, match="ControlGains"):
+            ControlGains(**bad)
+    with pytest.raises(ValueError, match="unknown control gain"):
+        ControlGains.from_mapping({"p1": 1.0, "kp": 2.0})
+    assert ControlGains.from_mapping({"p1": 0.5}).p1 == 0.5
+    with pytest.raises(ValueError, match="timing"):
+        SegmentController(seg, ControlGains(), "continuous")
+    with pytest.raises(ValueError, match="reference_rate"):
+        SegmentController(seg, ControlGains(), "sampled", "exact")
+    with pytest.raises(TypeError, match="SegmentDescription"):
+        SegmentController(hydrogel(), ControlGains())
+    with pytest.raises(ValueError, match="actuation_model"):
+        SegmentController(dataclasses.replace(seg, actuation_model="tendon"), ControlGains())
+    with pytest.raises(ValueError, match="radii"):
+        SegmentController(dataclasses.replace(seg, radius=(0.001,) * 9 + (0.0,)), ControlGains())
+    scenario = get_scenario("bending", hydrogel())
+    r0, r1 = scenario.segment_reference(1, 0.0), scenario.segment_reference(1, 0.1)
+    ctl = SegmentController(seg, ControlGains(), "sampled")
+    x, xt = random_state(10, 4)
+    x[3, 2] = np.nan
+    with pytest.raises(ValueError, match="strain has non-finite"):
+        ctl.command(x, xt, r0, r1)
+    with pytest.raises(ValueError, match="before reference_now"):
+        ctl.command(random_state(10, 4)[0], xt, r1, r0)
+    with pytest.raises(TypeError, match="SegmentReference"):
+        ctl.command(random_state(10, 4)[0], xt, r0, {"t": 0.1})
+    with pytest.raises(RuntimeError, match="implicit"):
+        SegmentController(seg, ControlGains(), "implicit").command(x, xt, r0, r1)

@@ -1,0 +1,204 @@
+"""The rod solver's behaviour as a solver: typed failures, retries, load stepping, warm start and
+Jacobian reuse, exact snapshots, input validation, the on-disk compile cache."""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from arm_interface.description import ArmDescription, Environment, Material
+from cosserat_sim.errors import InputError, SolverError, SolveStatus
+from cosserat_sim.simulator import RodSimulator
+
+HYDROGEL = Material(density=1300.0, youngs_modulus=0.6e6)
+WATER = Environment(gravity=(0.0, -9.81, 0.0), fluid_density=1000.0,
+                    drag_coefficients=(1.2, 1.2, 0.1))
+
+
+def hydrogel_arm(**kw) -> ArmDescription:
+    kw.setdefault("n_nodes", 40)
+    return ArmDescription(name="hydrogel", length=0.045, base_radius=3e-3, tip_radius=0.5e-3,
+                          material=HYDROGEL, environment=WATER, n_segments=8, dt=0.1, **kw)
+
+
+def base_bending_stiffness(arm: ArmDescription) -> float:
+    return arm.material.youngs_modulus * 0.25 * math.pi * arm.base_radius**4
+
+
+def test_nan_load_raises_typed_error_naming_step_and_residual():
+    sim = RodSimulator(hydrogel_arm())
+    sim.step()
+    sim.set_tip_load([float("nan"), 0.0, 0.0], [0.0, 0.0, 0.0])
+    before = sim.positions
+    with pytest.raises(SolverError) as info:
+        sim.step()
+    err = info.value
+    print(f"\n[typed failure, NaN] {err}")
+    assert err.step == 2 and err.time == pytest.approx(0.2)
+    assert math.isnan(err.residual)
+    assert err.status is SolveStatus.NOT_FINITE
+    assert "tip load" in err.reason
+    for word in ("step 2", "residual", "iterations"):
+        assert word in str(err)
+    # the state is untouched: nothing NaN was committed
+    assert sim.step_index == 1
+    np.testing.assert_array_equal(sim.positions, before)
+    assert np.all(np.isfinite(sim.strains))
+
+
+def test_impossible_load_exhausts_retries_and_raises():
+    arm = hydrogel_arm()
+    sim = RodSimulator(arm)
+    EI = base_bending_stiffness(arm)
+    sim.set_tip_load([0.0, -1e6 * EI / arm.length**2, 0.0], [0.0, 0.0, 0.0])
+    with pytest.raises(SolverError) as info:
+        sim.step()
+    err = info.value
+    print(f"\n[typed failure, huge load] {err}")
+    assert err.step == 1
+    assert err.retries >= 4  # fresh-Jacobian LM, then sub-steps dt/2, dt/4, dt/8
+    assert err.residual > 1.0 and err.iterations > 0
+    assert f"iterations = {err.iterations}" in str(err)
+    assert sim.step_index == 0 and sim.time == 0.0
+
+
+def test_nan_load_in_static_solve_raises():
+    sim = RodSimulator(hydrogel_arm())
+    n = sim.n_nodes
+    force = np.zeros((n + 1, 3))
+    force[5, 0] = np.inf
+    sim.set_external_load(force, np.zeros((n + 1, 3)))
+    with pytest.raises(SolverError, match="external load") as info:
+        sim.solve_static()
+    assert info.value.step == -1
+
+
+def test_step_retry_recovers_when_iterations_run_out():
+    arm = hydrogel_arm()
+    EI = base_bending_stiffness(arm)
+    reference = RodSimulator(arm)
+    starved = RodSimulator(arm, max_iterations=2)
+    for sim in (reference, starved):
+        sim.set_tip_load([0.0, -0.5 * EI / arm.length**2, 0.0], [0.0, 0.0, 0.0])
+    rep_ref = reference.step()
+    rep = starved.step()
+    print(f"\n[retry] default: {rep_ref}\n[retry] max_iterations=2: {rep}")
+    assert rep_ref.retries == 0
+    assert rep.status is SolveStatus.CONVERGED and rep.retries >= 1
+    assert rep.residual <= starved.tolerance
+    # a same-dt retry reaches the same solution; a sub-stepped one a nearby one
+    dev = np.abs(starved.positions - reference.positions).max() / arm.length
+    assert dev < (1e-8 if rep.retries == 1 else 0.05)
+
+
+def test_static_load_stepping_recovers_a_large_load():
+    arm = ArmDescription(name="uniform", length=0.045, base_radius=3e-3, tip_radius=3e-3,
+                         material=HYDROGEL, environment=Environment(gravity=(0.0, 0.0, 0.0)),
+                         n_nodes=40, n_segments=8)
+    EI = base_bending_stiffness(arm)
+    sim = RodSimulator(arm, max_iterations=6)
+    sim.set_tip_load([0.0, -20 * EI / arm.length**2, 0.0], [0.0, 0.0, 0.0])
+    rep = sim.solve_static()
+    tip = sim.positions[-1] / arm.length
+    print(f"\n[load stepping] PL^2/EI = 20: {rep}; tip/L = {tip.round(5)}")
+    assert rep.status is SolveStatus.CONVERGED and rep.retries >= 1
+    # the continuous branch from the unloaded arm: the tip hangs well below, still at z > 0
+    # (inextensible elastica at PL^2/EI = 20: deflection 0.894 L, z 0.315 L)
+    assert -tip[1] == pytest.approx(0.894, abs=0.01)
+    assert tip[2] == pytest.approx(0.315, abs=0.01)
+
+
+def test_warm_start_and_jacobian_reuse_keep_sweeps_low():
+    arm = hydrogel_arm(n_nodes=40).replace(dt=0.01)
+    sim = RodSimulator(arm)
+    EI = base_bending_stiffness(arm)
+    reports = []
+    for i in range(200):  # a slowly rotating tip load: the solution changes every step
+        phase = 2 * math.pi * i / 200
+        load = 0.3 * EI / arm.length**2
+        sim.set_tip_load([load * math.cos(phase), load * math.sin(phase), 0.0], [0.0, 0.0, 0.0])
+        reports.append(sim.step())
+    sweeps = np.mean([r.sweeps for r in reports[5:]])
+    iters = np.mean([r.iterations for r in reports[5:]])
+    print(f"\n[jacobian reuse] mean sweeps/step {sweeps:.2f}, mean iterations {iters:.2f} "
+          f"(a fresh finite-difference Newton step alone costs 7 sweeps)")
+    assert all(r.residual <= sim.tolerance for r in reports)
+    assert sweeps < 5.0
+
+
+def test_snapshot_restore_is_exact():
+    arm = hydrogel_arm()
+    sim = RodSimulator(arm)
+    offset = np.zeros((arm.n_nodes + 1, 6))
+    offset[:, 3] = 1e-6
+    sim.set_actuation(offset)
+    for _ in range(3):
+        sim.step()
+    snap = sim.snapshot()
+    first = []
+    for _ in range(4):
+        sim.step()
+        first.append((sim.positions, sim.strains, sim.strain_rates, sim.velocities))
+    sim.restore(snap)
+    assert sim.step_index == 3 and sim.time == pytest.approx(0.3)
+    for ref in first:
+        sim.step()
+        again = (sim.positions, sim.strains, sim.strain_rates, sim.velocities)
+        for a, b in zip(ref, again):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_bad_shapes_are_rejected_clearly():
+    sim = RodSimulator(hydrogel_arm(n_nodes=10))
+    with pytest.raises(InputError, match=r"\(11, 6\)"):
+        sim.set_actuation(np.zeros((10, 6)))
+    with pytest.raises(InputError, match="strain gain"):
+        sim.set_actuation(np.zeros((11, 6)), np.zeros((11, 3)))
+    with pytest.raises(InputError):
+        sim.set_tip_load(np.zeros(2), np.zeros(3))
+    with pytest.raises(InputError, match="> 0"):
+        sim.set_area_scale(np.zeros(11))
+    with pytest.raises(InputError):
+        RodSimulator(hydrogel_arm(), tolerance=0.0)
+
+
+def test_area_scale_changes_the_sections():
+    arm = hydrogel_arm().replace(environment=Environment(gravity=(0.0, -9.81, 0.0)))
+    sag = []
+    for scale in (1.0, 2.0):
+        sim = RodSimulator(arm)
+        sim.set_area_scale(np.full(arm.n_nodes + 1, scale))
+        sim.solve_static()
+        sag.append(-sim.positions[-1, 1])
+    # weight ~ A, stiffness ~ A^2: sag ~ 1/A (small deflection)
+    print(f"\n[area scale] sag ratio A x2: {sag[1] / sag[0]:.4f} (small-deflection theory 0.5)")
+    assert sag[1] / sag[0] == pytest.approx(0.5, rel=0.02)
+
+
+_CACHE_PROBE = """
+import numpy as np
+from arm_interface.description import ArmDescription, Material
+from cosserat_sim import kernel
+from cosserat_sim.simulator import RodSimulator
+arm = ArmDescription(name="probe", length=0.045, base_radius=3e-3, tip_radius=1e-3,
+                     material=Material(1300.0, 0.6e6), n_nodes=8, n_segments=8)
+RodSimulator(arm).step()
+print(len(kernel.advance.stats.cache_hits), len(kernel.advance.stats.cache_misses))
+"""
+
+
+def test_kernel_is_cached_on_disk_across_processes():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    runs = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", _CACHE_PROBE], env=env, capture_output=True,
+                             text=True, timeout=300, check=True)
+        runs.append(tuple(int(x) for x in out.stdout.split()[-2:]))
+    hits, misses = runs[1]
+    print(f"\n[cache] second process: {hits} cache hits, {misses} misses")
+    assert hits >= 1 and misses == 0
