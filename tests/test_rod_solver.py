@@ -95,24 +95,47 @@ def test_step_retry_recovers_when_iterations_run_out():
     assert dev < (1e-8 if rep.retries == 1 else 0.05)
 
 
+def inextensible_elastica_tip(load: float) -> tuple[float, float]:
+    """Independent reference: tip (deflection, axial position) / L of the inextensible elastica
+    under a tip load perpendicular to the undeformed axis: theta'' = -load cos(theta),
+    theta(0) = 0, theta'(1) = 0 (load = PL^2/EI, theta from the undeformed axis), followed by
+    continuation in the load from the unloaded rod (the natural branch)."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import newton
+
+    def end(k0: float, lam: float):
+        return solve_ivp(lambda s, y: [y[1], -lam * math.cos(y[0]), math.sin(y[0]),
+                                       math.cos(y[0])],
+                         (0.0, 1.0), [0.0, k0, 0.0, 0.0], rtol=1e-12, atol=1e-13).y[:, -1]
+
+    k0 = 0.0
+    for lam in np.linspace(0.0, load, 41)[1:]:
+        k0 = newton(lambda k: end(k, lam)[1], k0 if k0 > 0 else lam, tol=1e-13)
+    e = end(k0, load)
+    return float(e[2]), float(e[3])
+
+
 def test_static_load_stepping_recovers_a_large_load():
-    arm = ArmDescription(name="uniform", length=0.045, base_radius=3e-3, tip_radius=3e-3,
-                         material=HYDROGEL, environment=Environment(gravity=(0.0, 0.0, 0.0)),
-                         n_nodes=40, n_segments=8)
+    arm = ArmDescription(name="slender", length=1.0, base_radius=1e-3, tip_radius=1e-3,
+                         material=Material(density=1000.0, youngs_modulus=1e9),
+                         environment=Environment(gravity=(0.0, 0.0, 0.0)), n_nodes=40,
+                         n_segments=8)
     EI = base_bending_stiffness(arm)
     sim = RodSimulator(arm, max_iterations=6)
     sim.set_tip_load([0.0, -20 * EI / arm.length**2, 0.0], [0.0, 0.0, 0.0])
     rep = sim.solve_static()
     tip = sim.positions[-1] / arm.length
-    print(f"\n[load stepping] PL^2/EI = 20: {rep}; tip/L = {tip.round(5)}")
+    deflection, axial = inextensible_elastica_tip(20.0)
+    print(f"\n[load stepping] PL^2/EI = 20: {rep}; tip/L = {tip.round(6)}; elastica reference "
+          f"deflection {deflection:.6f}, axial {axial:.6f}")
     assert rep.status is SolveStatus.CONVERGED and rep.retries >= 1
-    # the continuous branch from the unloaded arm: the tip hangs well below, still at z > 0
-    # (inextensible elastica at PL^2/EI = 20: deflection 0.894 L, z 0.315 L)
-    assert -tip[1] == pytest.approx(0.894, abs=0.01)
-    assert tip[2] == pytest.approx(0.315, abs=0.01)
+    assert -tip[1] == pytest.approx(deflection, rel=1e-4)
+    assert tip[2] == pytest.approx(axial, rel=1e-3)
+    check, _ = inextensible_elastica_tip(1.0)
+    assert check == pytest.approx(0.30172, abs=1e-5)  # the reference reproduces the table
 
 
-def test_warm_start_and_jacobian_reuse_keep_sweeps_low():
+def _rotating_load_run(fresh_jacobian: bool):
     arm = hydrogel_arm(n_nodes=40).replace(dt=0.01)
     sim = RodSimulator(arm)
     EI = base_bending_stiffness(arm)
@@ -121,13 +144,25 @@ def test_warm_start_and_jacobian_reuse_keep_sweeps_low():
         phase = 2 * math.pi * i / 200
         load = 0.3 * EI / arm.length**2
         sim.set_tip_load([load * math.cos(phase), load * math.sin(phase), 0.0], [0.0, 0.0, 0.0])
+        if fresh_jacobian:
+            sim._jstate[0] = 0  # white-box: forget the Jacobian, as a plain Newton solver would
         reports.append(sim.step())
-    sweeps = np.mean([r.sweeps for r in reports[5:]])
-    iters = np.mean([r.iterations for r in reports[5:]])
-    print(f"\n[jacobian reuse] mean sweeps/step {sweeps:.2f}, mean iterations {iters:.2f} "
-          f"(a fresh finite-difference Newton step alone costs 7 sweeps)")
     assert all(r.residual <= sim.tolerance for r in reports)
-    assert sweeps < 5.0
+    return sim, reports
+
+
+def test_warm_start_and_jacobian_reuse_save_sweeps():
+    runs = {}
+    for fresh in (False, True):
+        sim, reports = _rotating_load_run(fresh)
+        runs[fresh] = (np.mean([r.sweeps for r in reports[5:]]),
+                       np.mean([r.iterations for r in reports[5:]]), sim.positions)
+    (s_reuse, i_reuse, p_reuse), (s_fresh, i_fresh, p_fresh) = runs[False], runs[True]
+    print(f"\n[jacobian reuse] reused/Broyden: {s_reuse:.2f} sweeps, {i_reuse:.2f} iterations per "
+          f"step; fresh FD Jacobian every step: {s_fresh:.2f} sweeps, {i_fresh:.2f} iterations")
+    assert s_reuse < 0.7 * s_fresh
+    # both are converged solutions of the same problem
+    assert np.abs(p_reuse - p_fresh).max() < 1e-9
 
 
 def test_snapshot_restore_is_exact():

@@ -347,7 +347,7 @@ def sweep(z, sd, prm, n, store, xs, ynodes, work, res):
 
 @njit(cache=True, fastmath=_FM, error_model="numpy")
 def _fd_jacobian(z, r, jac, sd, prm, n, xs, ynodes, work, zp, rp):
-    """Forward-difference Jacobian of the scaled residual (6 sweeps). Returns False if non-finite."""
+    """Forward-difference Jacobian of the scaled residual (6 sweeps); False if non-finite."""
     for k in range(6):
         for i in range(6):
             zp[i] = z[i]
@@ -551,11 +551,12 @@ def commit_static(xs, xc, xp, xt, n):
 
 @njit(cache=True, fastmath=_FM, error_model="numpy")
 def advance(coef, sp, act, ext, xc, xp, xt, sd, prm, n, comp, z, zhist, nhist, jac, jstate,
-            xs, ynodes, work, nw, tol, max_iter, refresh_ratio, extrapolate):
+            xs, ys, ynodes, work, nw, tol, max_iter, refresh_ratio, extrapolate):
     """One whole time step in compiled code: stage data, warm start (linear extrapolation of the
     base wrench from the last two steps when extrapolate and nhist[0] >= 2), shooting solve,
-    history update. coef = (c0, c1, c2, d1). On failure z and the history are left unchanged
-    (the stored sweep is garbage). Returns (status, iterations, sweeps, residual)."""
+    history update. coef = (c0, c1, c2, d1). Sweeps store into the scratch xs, ys; on success
+    they are committed (history xc, xp, xt; node states ynodes (N+1, 19)); on failure z, the
+    history and ynodes are left unchanged. Returns (status, iterations, sweeps, residual)."""
     c0 = coef[0]
     prm[P_C0] = c0
     prepare(c0, coef[1], coef[2], coef[3], sp, act, ext, xc, xp, xt, sd, prm[P_LOAD_SCALE],
@@ -563,13 +564,19 @@ def advance(coef, sp, act, ext, xc, xp, xt, sd, prm, n, comp, z, zhist, nhist, j
     zs = nw[13, :6]
     for i in range(6):
         zs[i] = z[i]
-        if extrapolate and nhist[0] >= 2:
+        if extrapolate == 2 and nhist[0] >= 3:
+            z[i] = 3.0 * (zhist[0, i] - zhist[1, i]) + zhist[2, i]
+        elif extrapolate >= 1 and nhist[0] >= 2:
             z[i] = 2.0 * zhist[0, i] - zhist[1, i]
-    status, it, sweeps, res = newton(z, jac, jstate, sd, prm, n, xs, ynodes, work, nw, tol,
+    status, it, sweeps, res = newton(z, jac, jstate, sd, prm, n, xs, ys, work, nw, tol,
                                      max_iter, refresh_ratio)
     if status == CONVERGED:
         commit(c0, sd, xs, xc, xp, xt, n)
+        for j in range(n + 1):
+            for i in range(N_STATE):
+                ynodes[j, i] = ys[j, i]
         for i in range(6):
+            zhist[2, i] = zhist[1, i]
             zhist[1, i] = zhist[0, i]
             zhist[0, i] = z[i]
         nhist[0] += 1

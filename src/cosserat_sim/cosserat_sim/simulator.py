@@ -8,7 +8,6 @@ the tapered radius is evaluated at each stage's own s.
 """
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 
@@ -67,13 +66,14 @@ class RodSimulator:
     """Dynamic Cosserat rod of an ArmDescription, clamped at s = 0 along global +z.
 
     tolerance: on the scaled tip residual (force / (EI/L^2), moment / (EI/L), base EI), max-norm.
-    max_iterations: Newton/LM iterations per attempt. extrapolate: warm start the base wrench by
-    linear extrapolation of the last two steps (else the previous step's). refresh_ratio: the
+    max_iterations: Newton/LM iterations per attempt. extrapolate: warm start of the base wrench,
+    0: the previous step's, 1: linear extrapolation of the last two, 2: quadratic of the last
+    three. refresh_ratio: the
     reused Jacobian is refreshed when an iteration reduces the residual by less than this factor.
     """
 
     def __init__(self, arm: ArmDescription, *, tolerance: float = 1e-10, max_iterations: int = 30,
-                 extrapolate: bool = True, refresh_ratio: float = 0.3):
+                 extrapolate: int = 2, refresh_ratio: float = 0.5):
         if not isinstance(arm, ArmDescription):
             raise InputError(f"arm must be an ArmDescription, got {type(arm).__name__}")
         if arm.n_nodes < 1:
@@ -89,7 +89,9 @@ class RodSimulator:
         self._arm = arm
         self.tolerance = float(tolerance)
         self.max_iterations = int(max_iterations)
-        self.extrapolate = bool(extrapolate)
+        if int(extrapolate) not in (0, 1, 2):
+            raise InputError(f"extrapolate must be 0, 1 or 2, got {extrapolate}")
+        self.extrapolate = int(extrapolate)
         self.refresh_ratio = float(refresh_ratio)
         n = arm.n_nodes
         self._n = n
@@ -130,8 +132,9 @@ class RodSimulator:
         self._y = np.zeros((n + 1, K.N_STATE))
         self._y[:, 2] = np.arange(n + 1) * arm.ds
         self._y[:, 3] = 1.0
+        self._ys = self._y.copy()  # sweep scratch; _y holds the committed state
         self._z = np.zeros(6)
-        self._zhist = np.zeros((2, 6))
+        self._zhist = np.zeros((3, 6))
         self._nhist = np.zeros(1, dtype=np.int64)
         self._jac = np.zeros((6, 6))
         self._jstate = np.zeros(1, dtype=np.int64)
@@ -232,17 +235,18 @@ class RodSimulator:
         self._ext[:, 3:6] = self._node_array(moment, 3, "external moment")
 
     # ---- solving ---------------------------------------------------------------------------
-    def _run(self, coef: np.ndarray, max_iter: int, extrapolate: bool):
+    def _run(self, coef: np.ndarray, max_iter: int, extrapolate: int):
         status, it, sweeps, res = K.advance(
             coef, self._sp, self._act, self._ext, self._xc, self._xp, self._xt, self._sd,
             self._prm, self._n, self._compensation, self._z, self._zhist, self._nhist,
-            self._jac, self._jstate, self._xs, self._y, self._work, self._nw, self.tolerance,
-            max_iter, self.refresh_ratio, extrapolate)
+            self._jac, self._jstate, self._xs, self._ys, self._y, self._work, self._nw,
+            self.tolerance,
+            max_iter, self.refresh_ratio, int(extrapolate))
         return int(status), int(it), int(sweeps), float(res)
 
     def step(self) -> StepReport:
-        """Advance one dt. Retries (fresh Jacobian with LM, then backward-Euler sub-steps
-        dt/2, dt/4, dt/8) before raising SolverError."""
+        """Advance one dt. Retries (fresh Jacobian with LM and max(3 max_iterations, 50)
+        iterations, then backward-Euler sub-steps dt/2, dt/4, dt/8) before raising SolverError."""
         status, it, sweeps, res = self._run(self._coef, self.max_iterations, self.extrapolate)
         retries = 0
         if status != K.CONVERGED:
@@ -252,6 +256,10 @@ class RodSimulator:
         rep = StepReport(SolveStatus(status), it, res, sweeps, retries, self._time)
         self.last_report = rep
         return rep
+
+    @property
+    def _retry_iterations(self) -> int:
+        return max(3 * self.max_iterations, 50)
 
     def _bad_inputs(self) -> str | None:
         """Name of the first non-finite input, if any (checked only after a failure)."""
@@ -272,7 +280,7 @@ class RodSimulator:
                               status=SolveStatus(status), retries=0)
         total_sweeps = sweeps
         retries = 1
-        status, it, sweeps, res = self._run(self._coef, 3 * self.max_iterations, False)
+        status, it, sweeps, res = self._run(self._coef, self._retry_iterations, 0)
         total_sweeps += sweeps
         if status == K.CONVERGED:
             return status, it, total_sweeps, res, retries
@@ -286,15 +294,15 @@ class RodSimulator:
             ok = True
             for _ in range(n_sub):
                 self._nhist[0] = 0
-                status, it, sweeps, res = self._run(coef, 3 * self.max_iterations, False)
+                status, it, sweeps, res = self._run(coef, self._retry_iterations, 0)
                 total_sweeps += sweeps
                 if status != K.CONVERGED:
                     ok = False
                     break
             if ok:
                 self._xp[:] = start
-                self._zhist[1] = saved.arrays["_zhist"][0]
-                self._nhist[0] = 2 if saved.arrays["_nhist"][0] >= 1 else 1
+                self._zhist[1:] = saved.arrays["_zhist"][:2]
+                self._nhist[0] = saved.arrays["_nhist"][0] + 1
                 self._jstate[0] = 0
                 return status, it, total_sweeps, res, retries
         self.restore(saved)
@@ -305,7 +313,7 @@ class RodSimulator:
     def _static_attempt(self, lam: float, max_iter: int):
         self._prm[K.P_LOAD_SCALE] = lam
         zeros = np.zeros(4)
-        status, it, sweeps, res = self._run(zeros, max_iter, False)
+        status, it, sweeps, res = self._run(zeros, max_iter, 0)
         return status, it, sweeps, res
 
     def solve_static(self) -> StepReport:
@@ -327,7 +335,7 @@ class RodSimulator:
                 self._jstate[0] = 0
                 for k in range(1, n_load + 1):
                     status, it, sweeps, res = self._static_attempt(k / n_load,
-                                                                   2 * self.max_iterations)
+                                                                   self._retry_iterations)
                     total_sweeps += sweeps
                     if status != K.CONVERGED:
                         break
@@ -341,9 +349,8 @@ class RodSimulator:
                               reason=reason, status=SolveStatus(status), retries=retries)
         # advance() committed a dynamic-style history; make it a state at rest
         K.commit_static(self._xs, self._xc, self._xp, self._xt, self._n)
-        self._zhist[0] = self._z
-        self._zhist[1] = self._z
-        self._nhist[0] = 2
+        self._zhist[:] = self._z
+        self._nhist[0] = 3
         rep = StepReport(SolveStatus(status), it, res, total_sweeps, retries, self._time)
         self.last_report = rep
         return rep

@@ -295,6 +295,7 @@ class BagWriter:
         self._file = open(self.path / self.mcap_name, "wb", buffering=1 << 16)
         self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=CompressionType.NONE)
         self._writer.start(profile=Profile.ROS2, library=LIBRARY)
+        self._file.flush()
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, _Topic] = {}
         self._start_ns: int | None = None

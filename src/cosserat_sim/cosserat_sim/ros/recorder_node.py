@@ -13,12 +13,15 @@ time = the DDS source timestamp.
 """
 from __future__ import annotations
 
+import signal
 import sys
 import time
 
 import rclpy
+import rclpy.executors
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from arm_interface import wire
@@ -103,28 +106,45 @@ class RecorderNode(Node):
     def close(self) -> None:
         """Finish the bag (idempotent)."""
         self.bag.close()
-        self.get_logger().info(f"closed {self.bag.path}: {self.bag.message_count} messages")
+        print(f"[recorder] closed {self.bag.path}: {self.bag.message_count} messages", file=sys.stderr, flush=True)
 
 
-def spin(node: Node) -> None:
-    """Spin with rclpy's EventsExecutor when available (about twice the throughput), else the default."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor()
-    except (ImportError, AttributeError, RuntimeError):
-        executor = rclpy.executors.SingleThreadedExecutor()
+def spin_until_signal(node: "RecorderNode", drain_s: float = 1.0) -> None:
+    """Spin until SIGINT/SIGTERM, then keep taking what already reached the recorder's readers
+    (until nothing new arrives for 0.1 s, at most ``drain_s``), so a stop loses nothing.
+
+    The default single-threaded executor, not rclpy.experimental.EventsExecutor: with the wheels
+    on this machine the EventsExecutor's timers never fire and it starves other Python threads
+    (measured), and the recorder needs its flush timer.
+    """
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        deadline = time.monotonic() + drain_s
+        last, quiet_since = node.bag.message_count, time.monotonic()
+        while rclpy.ok() and time.monotonic() < deadline and time.monotonic() - quiet_since < 0.1:
+            executor.spin_once(timeout_sec=0.02)
+            if node.bag.message_count != last:
+                last, quiet_since = node.bag.message_count, time.monotonic()
     finally:
         executor.shutdown()
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=sys.argv if args is None else args)
-    node = RecorderNode()
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        spin(node)
+        node = RecorderNode()
+    except BagError as exc:
+        print(f"recorder: error: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(2)
+    try:
+        spin_until_signal(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
