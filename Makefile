@@ -11,11 +11,14 @@ STAMP := $(VENV)/.soft-arm-installed
 PACKAGES := arm_interface reference_gen segment_controller cosserat_sim soft_arm
 PACKAGING := $(wildcard $(foreach p,$(PACKAGES),src/$(p)/setup.py src/$(p)/setup.cfg \
 	src/$(p)/pyproject.toml src/$(p)/package.xml src/$(p)/resource/scripts/*)) \
-	$(wildcard config/arms/*.yaml config/nodes.yaml)
+	$(wildcard config/arms/*.yaml config/nodes.yaml src/cosserat_sim/launch/*.launch.py)
 
 # Every ROS process stays on this machine, on a domain of its own per run: 1..40 (the engineers'
 # development ranges lie above). tests/conftest.py walks on from this id for each test.
-ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$$(( RANDOM % 40 + 1 ))
+ROS_DOMAIN ?= $$(( RANDOM % 40 + 1 ))
+ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN)
+# `make test TESTS=tests/test_config.py` runs a subset
+TESTS ?= tests
 
 .PHONY: venv test demo bench reproduce constraints clean distclean
 
@@ -37,12 +40,13 @@ $(STAMP): requirements.txt requirements-constraints.txt $(PACKAGING)
 	touch $@
 
 test: venv
-	$(ROS_ENV) $(PY) -m pytest tests -q
+	$(ROS_ENV) $(PY) -m pytest $(TESTS) -q
 
 demo: venv
 	$(ROS_ENV) $(VENV)/bin/soft-arm launch bending --out out/demo
 
 bench: venv
+	@mkdir -p out
 	$(ROS_ENV) $(VENV)/bin/soft-arm bench --json out/bench.json
 
 reproduce: venv

@@ -8,7 +8,6 @@ Run as a script (``python tests/test_bag.py publish MODE``) this file is the pub
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -141,7 +140,7 @@ def _recorder(bag: Path, domain: int, *extra: str) -> subprocess.Popen:
 
 
 def _stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 20.0) -> tuple[int, str]:
-    if proc.poll() is None:
+    if proc.poll() is None and sig is not None:
         proc.send_signal(sig)
     try:
         _, err = proc.communicate(timeout=timeout)
@@ -281,16 +280,15 @@ def test_recorder_records_everything_published(tmp_path):
         rec = _recorder(bag, domain)
         _expect_line(pub, "MATCHED")
         _expect_line(pub, "DONE")
-        # receiving is done when the publisher's messages are all acknowledged; give the
-        # recorder's callbacks a moment, then stop it with SIGINT like a user would
+        # every message is acknowledged by the recorder's readers; SIGINT now must lose none
+        # of them (the recorder drains its readers before closing the bag)
         rc, err = _stop(rec, signal.SIGINT)
         assert rc == 0, err
         assert "closed" in err
     finally:
         if rec is not None and rec.poll() is None:
             rec.kill()
-        pub.stdin.close()
-        _stop(pub, signal.SIGINT)
+        _stop(pub, sig=None)  # closing its stdin ends it
 
     counts = _metadata_counts(bag)
     expected = {"/arm/segment_1/state": N_MESSAGES, "/arm/segment_2/command": N_MESSAGES,

@@ -146,6 +146,10 @@ def test_colcon_installs_the_ros2_run_layout(colcon_install):
     for preset in (REPO / "config" / "arms").glob("*.yaml"):
         installed = colcon_install / "share/arm_interface/config/arms" / preset.name
         assert installed.read_text() == preset.read_text()
+    for launch in (REPO / "src/cosserat_sim/launch").glob("*.launch.py"):
+        assert (colcon_install / "share/cosserat_sim/launch" / launch.name).is_file()
+    assert (colcon_install / "share/cosserat_sim/config/nodes.yaml").read_text() == \
+        (REPO / "config/nodes.yaml").read_text()
 
 
 def test_ament_index_finds_colcon_executables(colcon_install):

@@ -13,6 +13,7 @@ from reference_gen.scenarios import (
     SegmentReference,
     arm_reference,
     default_amplitude_scale,
+    similar_shape_amplitude_scale,
     get_scenario,
 )
 
@@ -159,23 +160,26 @@ def bending_angle(scenario, t: float) -> float:
     return float(scenario.reference(t, nodes).strain[:, 3].sum() * arm.ds)
 
 
-def test_silicone_scaling_keeps_the_shape():
+def test_silicone_scaling_follows_the_paper_by_default():
     small, big = hydrogel(1.0), hydrogel(10.0)
-    assert default_amplitude_scale("bending", small) == pytest.approx(1.0)
-    assert default_amplitude_scale("bending", big) == pytest.approx(0.1)
-    assert default_amplitude_scale("torsion", big) == pytest.approx(HYDROGEL_LENGTH / 0.45)
-    for name in ("shear", "extension"):
-        assert default_amplitude_scale(name, big) == 1.0
-    # same bending angle on both arms (curvature x 1/10 on the x10 arm)
+    for name in ("bending", "torsion", "shear"):
+        assert default_amplitude_scale(name, small) == pytest.approx(1.0)
+        assert default_amplitude_scale(name, big) == pytest.approx(10.0)
+    assert default_amplitude_scale("extension", big) == 1.0
     b_small, b_big = get_scenario("bending", small), get_scenario("bending", big)
-    assert bending_angle(b_big, 30.0) == pytest.approx(bending_angle(b_small, 30.0), rel=1e-12)
     np.testing.assert_allclose(b_big.reference(30.0, [20]).strain[0, 3],
-                               0.1 * b_small.reference(30.0, [20]).strain[0, 3], rtol=1e-12)
-    # shear: omega 10x smaller by lambda = L alone, same dimensionless amplitude
+                               10 * b_small.reference(30.0, [20]).strain[0, 3], rtol=1e-12)
+    # geometric similarity on request: the same bending angle on both arms
+    assert similar_shape_amplitude_scale("bending", big) == pytest.approx(0.1)
+    assert similar_shape_amplitude_scale("shear", big) == 1.0
+    similar = get_scenario("bending", big,
+                           amplitude_scale=similar_shape_amplitude_scale("bending", big))
+    assert bending_angle(similar, 30.0) == pytest.approx(bending_angle(b_small, 30.0), rel=1e-12)
+    # shear: omega 10x smaller by lambda = L alone; amplitude 4 x 10 = 40 (the paper's x10)
     s_small, s_big = get_scenario("shear", small), get_scenario("shear", big)
     assert s_big.frequency == pytest.approx(s_small.frequency / 10)
     peak = np.abs(s_big.evaluate(np.linspace(0, 12, 2001), [40])[0][:, 0, 0]).max()
-    assert peak == pytest.approx(4.0, rel=1e-3)
+    assert peak == pytest.approx(40.0, rel=1e-3)
     # explicit overrides: the paper's literal x10, and a frequency factor
     literal = get_scenario("bending", big, amplitude_scale=10.0)
     np.testing.assert_allclose(literal.reference(30.0, [20]).strain[0, 3],

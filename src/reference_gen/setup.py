@@ -9,6 +9,7 @@ import os
 import xml.etree.ElementTree as ET
 
 from setuptools import find_packages, setup
+from setuptools.dist import Distribution
 
 try:  # setuptools >= 69 has its own; older ones take distutils' (setuptools' copy of it)
     from setuptools.command.install_data import install_data
@@ -43,6 +44,15 @@ class InstallData(install_data):
         super().run()
 
 
+class EditableDataDistribution(Distribution):
+    """setuptools' editable_wheel asks has_data(), which only has_data_files() answers: without
+    this an editable install leaves out every data file (the ament index marker, package.xml,
+    the lib/<pkg> wrappers)."""
+
+    def has_data(self) -> bool:
+        return bool(self.has_data_files())
+
+
 setup(
     name=PACKAGE,
     version=VERSION,
@@ -55,4 +65,5 @@ setup(
     zip_safe=False,
     entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]},
     cmdclass={"install_data": InstallData},
+    distclass=EditableDataDistribution,
 )

@@ -11,6 +11,7 @@ read the same description.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -111,7 +112,7 @@ class ArmDescription:
         """First cantilever bending frequency f1 (Hz), Euler-Bernoulli.
 
         Uniform arm: the closed form (1.8751^2 / 2 pi) sqrt(EI / (rho A L^4)). Tapered arm: a
-        Rayleigh-Ritz estimate with Hermite cubic beam elements (80 elements), which converges
+        Rayleigh-Ritz estimate with Hermite cubic beam elements (40 elements), which converges
         to the Euler-Bernoulli eigenvalue of the tapered beam.
         """
         return first_bending_frequency(self)
@@ -210,8 +211,11 @@ def segment_section_properties(segment: SegmentDescription, area_scale=1.0) -> S
     return section_properties(segment.material, segment.radius, segment.damping_time, area_scale)
 
 
-def first_bending_frequency(arm: ArmDescription, n_elements: int = 80) -> float:
-    """First Euler-Bernoulli cantilever bending frequency (Hz) of a (tapered) arm."""
+@functools.lru_cache(maxsize=64)
+def first_bending_frequency(arm: ArmDescription, n_elements: int = 40) -> float:
+    """First Euler-Bernoulli cantilever bending frequency (Hz) of a (tapered) arm (cached: the
+    description is immutable). Hermite cubics converge as h^4 in the eigenvalue: 40 elements
+    are within 1e-6 of the converged value for the presets."""
     E, rho = arm.material.youngs_modulus, arm.material.density
     if math.isclose(arm.base_radius, arm.tip_radius, rel_tol=1e-12):
         r = arm.base_radius

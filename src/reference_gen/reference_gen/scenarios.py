@@ -34,17 +34,17 @@ What we do:
 - Shear frequency: omega = 2 pi c / lambda with lambda = L already gives 1/10 for the 10x arm, so
   no extra factor is applied (``frequency_scale`` = 1 by default; an explicit override multiplies
   the shear omega).
-- Amplitudes: taken literally, x10 is not a consistent scaling. The curvature references are in
-  1/m: on an arm 10x longer the same curvature already bends it 10x further (the mid-arm bending
-  angle of eq. 23 is 30 L / 8 rad: 0.17 rad at L = 45 mm, 1.7 rad at 450 mm), and x10 on top would
-  coil it (17 rad). The shear and extension references are dimensionless strains: x10 gives
-  vx = 40, or vz = 7.5 + 2.5 cos (or, on the deviation from vz = 1, a negative vz), which no
-  material follows. We keep the arm's *shape* the same instead (geometric similarity): the
-  default amplitude scale of the curvature scenarios (bending, torsion) is L_hydrogel / L
-  (L_hydrogel = 45 mm, so 1 for the hydrogel arm, 1/10 for the 10x arms), and 1 for the strain
-  scenarios (shear, extension). Any value can be forced with ``amplitude_scale=`` (e.g. to find
-  the largest shear amplitude a silicone_rubber arm can follow, or ``amplitude_scale=10`` for the
-  paper's literal reading).
+- Amplitudes: by default we follow the paper literally (DESIGN.md section 3): the amplitude
+  scale is L / L_hydrogel (1 for the hydrogel arm, 10 for the 10x silicone arms) for bending,
+  torsion and shear. Be aware of what that means: the curvature references are in 1/m, so on an
+  arm 10x longer the same curvature already bends it 10x further (the mid-arm bending angle of
+  eq. 23 is 30 L / 8 rad: 0.17 rad at L = 45 mm, 1.7 rad at 450 mm), and x10 on top coils it
+  (17 rad); shear x10 asks for vx = vy = 40. A stiff arm (silicone_paper, E = 188 GPa) follows
+  this; a real silicone arm may not (reproduce reports the largest shear amplitude it follows).
+  Extension is the exception: x10 on the deviation vz - 1 would make vz negative (a rod of
+  negative length), so its default scale stays 1. Geometric similarity (the same *shape* on
+  both arms) is ``amplitude_scale = L_hydrogel / L`` for the curvature scenarios
+  (``similar_shape_amplitude_scale``); any value can be forced with ``amplitude_scale=``.
 - ``amplitude_scale`` multiplies each reference's deviation from the undeformed strain
   (v* = (0, 0, 1), u* = 0): the curvatures and vx, vy directly; in extension the deviation
   vz - 1 = 0.25 (cos(omega t) - 1), so vz stays 1 at t = 0 and must stay > 0 (scale < 2).
@@ -275,8 +275,17 @@ def arm_reference(scenario: Scenario, t: float) -> SegmentReference:
 
 
 def default_amplitude_scale(name: str, arm: ArmDescription) -> float:
-    """Geometric-similarity amplitude scale (module docstring): L_hydrogel/L for the curvature
-    scenarios, 1 for the strain scenarios."""
+    """The paper's literal amplitude scale (module docstring): L/L_hydrogel for bending, torsion
+    and shear (x10 on the 10x silicone arms), 1 for extension."""
+    _check_name(name)
+    if name in ("bending", "torsion", "shear"):
+        return arm.length / HYDROGEL_LENGTH
+    return 1.0
+
+
+def similar_shape_amplitude_scale(name: str, arm: ArmDescription) -> float:
+    """Geometric similarity: the same arm shape at any size (L_hydrogel/L for the curvature
+    scenarios, 1 for the dimensionless strain scenarios)."""
     _check_name(name)
     if name in ("bending", "torsion"):
         return HYDROGEL_LENGTH / arm.length

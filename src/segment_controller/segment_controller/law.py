@@ -86,6 +86,11 @@ class ControlGains:
     v2: float = 1.0
     km1: float = 0.0
     km2: float = 0.0
+    #: integral gains (1/s): K_I1 = i1 Kse, K_I2 = i2 Kbt on the time integral of the strain error.
+    #: Not in the paper (0 = the paper's law): it removes the error that internal actuators leave
+    #: under loads they cannot cancel (gravity, drag), using only the segment's own strains.
+    i1: float = 0.0
+    i2: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -122,6 +127,19 @@ class ControlGains:
         """(6,) (km1, km1, km1, km2, km2, km2)."""
         return np.repeat([self.km1, self.km2], 3)
 
+    @property
+    def integral(self) -> np.ndarray:
+        """(6,) (i1, i1, i1, i2, i2, i2), 1/s."""
+        return np.repeat([self.i1, self.i2], 3)
+
+
+#: Named gain sets. "paper": eq. 11 with p = v = 1, no integral (the paper's law). "integral"
+#: (our default): p = 1, v = 0.5, i = 1/s. With the one-sample delay of sampled timing, p = v = 1
+#: leaves a closed-loop pole at z = -1 (an undamped alternating mode); v = 0.5 damps it, and the
+#: integral removes the error under gravity and drag, which internal actuators cannot cancel
+#: (measured by `soft-arm reproduce`: README).
+GAIN_PRESETS: dict[str, "ControlGains"] = {}
+
 
 @dataclass(frozen=True)
 class LawMatrices:
@@ -133,6 +151,12 @@ class LawMatrices:
     proportional: np.ndarray  #: Kp = p K
     derivative: np.ndarray  #: Kv = v B
     acceleration: np.ndarray  #: Km = km M
+    integral: np.ndarray  #: K_I = i K: N/s, N m^2/s
+
+
+GAIN_PRESETS.update(paper=ControlGains(),
+                    integral=ControlGains(p1=1.0, v1=0.5, p2=1.0, v2=0.5, i1=1.0, i2=1.0))
+DEFAULT_GAINS = "integral"
 
 
 @dataclass(frozen=True)
@@ -190,6 +214,8 @@ class SegmentController:
         self._time_tolerance = 1e-6 * segment.dt
         self._history: list[_Sample] = []
         self._history_restarts = 0
+        self._error_integral = np.zeros((n, 6))
+        self._integrated_until = -math.inf
 
     # ---- what the controller is -----------------------------------------------------------
     @property
@@ -246,13 +272,16 @@ class SegmentController:
         return LawMatrices(stiffness=stiffness, damping=damping, inertia=inertia,
                            proportional=g.proportional * stiffness,
                            derivative=g.derivative * damping,
-                           acceleration=g.acceleration * inertia)
+                           acceleration=g.acceleration * inertia,
+                           integral=g.integral * stiffness)
 
     # ---- reference history ----------------------------------------------------------------
     def reset(self, reference: "SegmentReference | None" = None) -> None:
         """Forget the reference history; with a reference, start it at rest on that sample
         (use the reference at the plant's initial time t_0)."""
         self._history = []
+        self._error_integral[:] = 0.0
+        self._integrated_until = -math.inf
         if reference is not None:
             self._check_reference("reference", reference)
             self._history.append(_Sample(reference.t, np.array(reference.strain, dtype=float),
@@ -326,8 +355,21 @@ class SegmentController:
             offset = offset + mats.stiffness * (np.asarray(feedforward.strain, dtype=float)
                                                 - UNDEFORMED_STRAIN) + mats.damping * ff_rate
         offset = (offset + mats.proportional * np.asarray(feedback.strain, dtype=float)
-                  + mats.derivative * fb_rate)
+                  + mats.derivative * fb_rate + mats.integral * self._error_integral)
         return offset, mats.proportional.copy(), mats.derivative.copy()
+
+    @property
+    def error_integral(self) -> np.ndarray:
+        """(n, 6) time integral of the strain error xbar - x over the samples seen (s, 1/m s)."""
+        return self._error_integral.copy()
+
+    def _integrate(self, strain: np.ndarray, reference) -> None:
+        """Add dt (xbar(t_i) - x(t_i)) once per sample time (rectangle rule, causal)."""
+        if reference.t <= self._integrated_until + self._time_tolerance:
+            return
+        self._error_integral += self._segment.dt * (np.asarray(reference.strain, dtype=float)
+                                                    - strain)
+        self._integrated_until = float(reference.t)
 
     def _rate_at(self, reference) -> np.ndarray:
         """Rate of a reference already in the history (the feedback set point at t_i)."""
@@ -343,15 +385,24 @@ class SegmentController:
         raise ValueError(f"segment {self._segment.segment}: reference_now at t = {reference.t} s "
                          f"is not in the BDF history")
 
-    def affine_law(self, reference: "SegmentReference") -> tuple[np.ndarray, np.ndarray,
-                                                                   np.ndarray]:
+    def affine_law(self, reference: "SegmentReference", *, strain_now=None,
+                   reference_now: "SegmentReference | None" = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The law at reference.t as a = offset - strain_gain * x - rate_gain * x_t.
+
+        strain_now, reference_now: the segment's measured strain (n, 6) and its reference at the
+        previous step t_i, for the integral term (needed only when i1 or i2 > 0).
 
         reference: the reference at the time of the solve the actuation acts in (t_{i+1}).
         Returns offset (n, 6) (N, N m or N/m, N m/m), strain_gain (n, 6) (N, N m^2), rate_gain
         (n, 6) (N s, N m^2 s); strain_gain = p K and rate_gain = v B of the reference's sections.
         """
         self._check_reference("reference", reference)
+        if strain_now is not None:
+            if reference_now is None:
+                raise ValueError("strain_now needs its reference_now (the reference at t_i)")
+            self._check_reference("reference_now", reference_now)
+            self._integrate(_as_state("strain_now", strain_now, self.n_nodes), reference_now)
         return self._law(reference, reference)
 
     def command(self, strain, strain_rate, reference_now: "SegmentReference",
@@ -380,5 +431,6 @@ class SegmentController:
                 # a missed sample (or a new trajectory): restart at rest rather than stall
                 self.reset(reference_now)
                 self._history_restarts += 1
+        self._integrate(x, reference_now)
         offset, strain_gain, rate_gain = self._law(reference_next, reference_now)
         return offset - strain_gain * x - rate_gain * xt

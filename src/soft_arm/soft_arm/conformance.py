@@ -327,7 +327,7 @@ def _wait(pred, timeout: float, proc: subprocess.Popen | None = None, poll: floa
 
 
 def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: str = "hydrogel",
-                    domain_id: int = 71, steps: int = 24, namespace: str = wire.DEFAULT_NAMESPACE,
+                    domain_id: int = 90, steps: int = 24, namespace: str = wire.DEFAULT_NAMESPACE,
                     command_timeout: float = 0.6, startup_timeout: float = 120.0,
                     grace_s: float = 1.5, extra_env: dict[str, str] | None = None) -> ConformanceReport:
     """Run the conformance suite against a driver command line.
@@ -486,7 +486,7 @@ def _driver_statuses(h: _Harness):
     out = []
     for w, st in items:
         values = {kv.key: kv.value for kv in st.values}
-        if "failed_segments" in values or "rejected_commands" in values:
+        if "failed_segments" in values:  # per-segment statuses (optional) carry "failed" instead
             out.append((w, st, values))
     return out
 
@@ -500,7 +500,16 @@ def _timeouts(text: str) -> dict[int, int]:
 
 
 def _reported_failed(h: _Harness) -> str | None:
-    """The status that reports SILENT_SEGMENT failed (level >= WARN), as text, or None."""
+    """The status that reports SILENT_SEGMENT failed (level >= WARN), as text, or None: the
+    driver status's failed_segments / command_timeouts, or a per-segment status
+    ``.../segment_<k>`` with failed = true."""
+    pat = re.compile(rf"segment_{SILENT_SEGMENT}$")
+    with h.lock:
+        items = [st for _, arr in h.diagnostics for st in arr.status]
+    for st in items:
+        v = {kv.key: kv.value for kv in st.values}
+        if pat.search(st.name) and _level(st) >= 1 and str(v.get("failed", "")).lower() in ("true", "1"):
+            return f"{st.name!r} level {_level(st)}: failed={v['failed']!r}"
     for _, st, v in _driver_statuses(h):
         failed = SILENT_SEGMENT in _segment_list(v.get("failed_segments", ""))
         timed_out = _timeouts(v.get("command_timeouts", "")).get(SILENT_SEGMENT, 0) > 0
@@ -630,9 +639,12 @@ def _evaluate(h: _Harness, proc, desc, steps, extra, command_timeout, nominal_ok
         results["lockstep"] = (False, "no complete step observed")
     else:
         delayed = sent.get((DELAY_STEP, h.segments[-1]))
-        results["lockstep"] = (not violations and delayed is not None,
-                               "; ".join(violations[:2]) or f"{checked} steps waited for all answers "
-                                                             f"(incl. one {DELAY_S:g} s late)")
+        if violations:
+            results["lockstep"] = (False, "; ".join(violations[:2]))
+        elif delayed is None:
+            results["lockstep"] = (False, f"step {DELAY_STEP} never seen: its late answer could not be tested")
+        else:
+            results["lockstep"] = (True, f"{checked} steps waited for all answers (incl. one {DELAY_S:g} s late)")
 
     # bad commands
     bad_step = steps // 2
@@ -687,11 +699,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--driver", default=DEFAULT_DRIVER,
                    help="command line starting the driver (default: the simulator node)")
     p.add_argument("--arm", default="hydrogel", help="arm preset or YAML path (default hydrogel)")
-    p.add_argument("--domain-id", type=int, default=71, help="ROS_DOMAIN_ID of the run (default 71)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else 90 + pid %% 10)")
     p.add_argument("--steps", type=int, default=24, help="nominal lockstep steps (default 24, >= 8)")
     p.add_argument("--namespace", default=wire.DEFAULT_NAMESPACE)
     p.add_argument("--command-timeout", type=float, default=0.6, help="bounded lockstep wait asked of the driver, s")
     args = p.parse_args(argv)
+    if args.domain_id is None:
+        env = os.environ.get("ROS_DOMAIN_ID", "")
+        args.domain_id = int(env) if env.isdigit() else 90 + os.getpid() % 10
     report = run_conformance(args.driver, arm=args.arm, domain_id=args.domain_id, steps=args.steps,
                              namespace=args.namespace, command_timeout=args.command_timeout)
     print(report.table())

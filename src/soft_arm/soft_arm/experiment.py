@@ -24,7 +24,7 @@ from arm_interface.config import load_arm
 from arm_interface.description import ArmDescription
 from cosserat_sim.simulator import RodSimulator
 from reference_gen.scenarios import SCENARIOS, get_scenario
-from segment_controller.law import ControlGains, SegmentController
+from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS, ControlGains, SegmentController
 
 from .metrics import nrmse, nrmse_by_segment
 
@@ -43,7 +43,7 @@ class RunSettings:
     dt: float | None = None  #: None: the preset's dt
     duration: float | None = None  #: None: the scenario's duration
     fail_segment: int | None = None  #: a segment whose actuator is dead (zero actuation)
-    gains: ControlGains = field(default_factory=ControlGains)
+    gains: ControlGains = field(default_factory=lambda: GAIN_PRESETS[DEFAULT_GAINS])
     amplitude_scale: float | None = None  #: None: the scenario's own (silicone x10)
 
     def validate(self) -> None:
@@ -181,7 +181,8 @@ class ClosedLoop:
                 self.rate_gain[rows] = 0.0
                 continue
             if implicit:
-                a, p, d = ctl.affine_law(ref_next[k - 1])
+                a, p, d = ctl.affine_law(ref_next[k - 1], strain_now=strain[rows],
+                                         reference_now=self._ref_now[k - 1])
                 self.offset[rows], self.strain_gain[rows], self.rate_gain[rows] = a, p, d
             else:
                 self.offset[rows] = ctl.command(strain[rows], rate[rows], self._ref_now[k - 1],
@@ -259,8 +260,11 @@ def _run_parser():
     p.add_argument("--dt", type=float, default=None, help="time step, s")
     p.add_argument("--duration", type=float, default=None, help="s (default: the scenario's)")
     p.add_argument("--fail-segment", type=int, default=None, help="segment with a dead actuator")
-    p.add_argument("--p", type=float, default=None, help="feedback gain p1 = p2")
-    p.add_argument("--v", type=float, default=None, help="feedback gain v1 = v2")
+    p.add_argument("--gains", default=DEFAULT_GAINS, choices=sorted(GAIN_PRESETS),
+                   help=f"gain preset (default {DEFAULT_GAINS}; 'paper' is eq. 11 with p = v = 1)")
+    p.add_argument("--p", type=float, default=None, help="override p1 = p2")
+    p.add_argument("--v", type=float, default=None, help="override v1 = v2")
+    p.add_argument("--i", type=float, default=None, help="override the integral gains i1 = i2, 1/s")
     p.add_argument("--amplitude-scale", type=float, default=None)
     p.add_argument("--out", type=Path, default=Path("out/run"))
     p.add_argument("--no-figures", action="store_true")
@@ -269,11 +273,11 @@ def _run_parser():
 
 def run_main(argv: list[str] | None = None) -> int:
     args = _run_parser().parse_args(argv)
-    gains = ControlGains()
-    if args.p is not None:
-        gains = ControlGains(**{**asdict(gains), "p1": args.p, "p2": args.p})
-    if args.v is not None:
-        gains = ControlGains(**{**asdict(gains), "v1": args.v, "v2": args.v})
+    gains = asdict(GAIN_PRESETS[args.gains])
+    for flag, keys in (("p", ("p1", "p2")), ("v", ("v1", "v2")), ("i", ("i1", "i2"))):
+        if getattr(args, flag) is not None:
+            gains.update({k: getattr(args, flag) for k in keys})
+    gains = ControlGains(**gains)
     settings = RunSettings(scenario=args.scenario, arm=args.arm, actuation=args.actuation,
                            timing=args.timing, n_nodes=args.n_nodes, dt=args.dt,
                            duration=args.duration, fail_segment=args.fail_segment, gains=gains,

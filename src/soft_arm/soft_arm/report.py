@@ -60,7 +60,8 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
     diagnostics: list[dict] = []
     description = None
     segments: set[int] = set()
-    for topic, _type, _log_ns, msg in read_bag(bag):
+    for record in read_bag(bag):
+        topic, msg = record.topic, record.msg
         parsed = wire.parse_segment_topic(topic)
         if parsed is not None:
             ns, k, kind = parsed

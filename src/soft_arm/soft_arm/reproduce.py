@@ -11,6 +11,8 @@ import traceback
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from segment_controller.law import GAIN_PRESETS
+
 from .experiment import RunSettings, run
 from .figures import write_figures
 
@@ -25,16 +27,26 @@ PAPER_NRMSE = {
 TARGET_NRMSE = {"bending": 2.5, "torsion": 2.27, "shear": 3.1, "extension": 0.65}
 SCENARIO_ORDER = ("bending", "torsion", "shear", "extension")
 ARMS = ("hydrogel", "silicone_paper", "silicone_rubber")
-MODES = (("active_stress", "implicit"), ("active_stress", "sampled"),
-         ("distributed_load", "implicit"))
+#: (actuation, timing, gain preset)
+MODES = (("active_stress", "implicit", "paper"), ("active_stress", "sampled", "paper"),
+         ("active_stress", "implicit", "integral"), ("active_stress", "sampled", "integral"),
+         ("distributed_load", "implicit", "paper"))
 FAILED_SEGMENT_RUN = RunSettings(scenario="bending", arm="hydrogel", actuation="active_stress",
-                                 timing="sampled", fail_segment=4)
+                                 timing="sampled", fail_segment=4,
+                                 gains=GAIN_PRESETS["integral"])
+
+
+def gains_name(s: RunSettings) -> str:
+    for name, g in GAIN_PRESETS.items():
+        if g == s.gains:
+            return name
+    return "custom"
 
 
 def _name(s: RunSettings) -> str:
     tail = f"_fail{s.fail_segment}" if s.fail_segment else ""
     amp = f"_amp{s.amplitude_scale:g}" if s.amplitude_scale is not None else ""
-    return f"{s.scenario}-{s.arm}-{s.actuation}-{s.timing}{amp}{tail}"
+    return f"{s.scenario}-{s.arm}-{s.actuation}-{s.timing}-{gains_name(s)}{amp}{tail}"
 
 
 def _one(args) -> dict:
@@ -54,8 +66,9 @@ def _one(args) -> dict:
 
 
 def plan(scenarios=SCENARIO_ORDER, arms=ARMS, duration: float | None = None) -> list[RunSettings]:
-    runs = [RunSettings(scenario=sc, arm=arm, actuation=act, timing=tim, duration=duration)
-            for sc in scenarios for arm in arms for act, tim in MODES]
+    runs = [RunSettings(scenario=sc, arm=arm, actuation=act, timing=tim, duration=duration,
+                        gains=GAIN_PRESETS[g])
+            for sc in scenarios for arm in arms for act, tim, g in MODES]
     runs.append(RunSettings(**{**FAILED_SEGMENT_RUN.__dict__, "duration": duration}))
     return runs
 
@@ -63,12 +76,13 @@ def plan(scenarios=SCENARIO_ORDER, arms=ARMS, duration: float | None = None) -> 
 def shear_amplitude_sweep(arm: str, duration: float | None) -> list[RunSettings]:
     """Shear runs at decreasing amplitude scales, to find the largest one an arm can follow."""
     return [RunSettings(scenario="shear", arm=arm, actuation="active_stress", timing="sampled",
-                        amplitude_scale=a, duration=duration) for a in (10, 7, 5, 3, 2, 1)]
+                        amplitude_scale=a, duration=duration, gains=GAIN_PRESETS["integral"])
+            for a in (10, 7, 5, 3, 2, 1.5, 1, 0.5)]
 
 
 def table(results: list[dict]) -> str:
-    lines = ["| scenario | arm | actuation | timing | component | NRMSE % | paper % | target % | "
-             "mean iters |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| scenario | arm | actuation | timing | gains | component | NRMSE % | paper % | "
+             "target % | mean iters |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         s: RunSettings = r["settings"]
         label = s.timing + (f" (segment {s.fail_segment} failed)" if s.fail_segment else "")
@@ -76,14 +90,15 @@ def table(results: list[dict]) -> str:
         target = TARGET_NRMSE[s.scenario] if s.actuation == "active_stress" and not s.fail_segment \
             and s.arm in ("hydrogel", "silicone_paper") else None
         if "error" in r:
-            lines.append(f"| {s.scenario} | {arm} | {s.actuation} | {label} | - | failed: "
-                         f"{r['error'].splitlines()[0][:120]} | | | |")
+            lines.append(f"| {s.scenario} | {arm} | {s.actuation} | {label} | {gains_name(s)} "
+                         f"| - | failed: {r['error'].splitlines()[0][:140]} | | | |")
             continue
         m = r["metrics"]
         for comp, paper in PAPER_NRMSE[s.scenario].items():
             val = m["nrmse_percent"].get(comp)
             ok = "" if target is None or val is None else (" ✓" if val <= target else " ✗")
-            lines.append(f"| {s.scenario} | {arm} | {s.actuation} | {label} | {comp} | "
+            lines.append(f"| {s.scenario} | {arm} | {s.actuation} | {label} | {gains_name(s)} "
+                         f"| {comp} | "
                          f"{val:.3f}{ok} | {paper} | {target if target else ''} | "
                          f"{m['solver']['mean_iterations']:.2f} |")
     return "\n".join(lines)

@@ -1,0 +1,413 @@
+"""Node ``replay``: a driver that plays the per-segment states of a recorded bag
+(docs/hardware_driver.md), so controllers can be exercised offline against recorded data.
+
+It speaks the simulator's contract: waits for its subscribers before step 0, publishes /clock and
+every segment's recorded state message (unchanged: names, values and stamp as recorded) for each
+recorded step t_i, and
+
+- ``lockstep``: waits for a command stamped t_i from every segment (bounded by
+  ``command_timeout_s``, then the segment is counted failed and not waited for until it answers
+  in time again), then plays t_{i+1};
+- ``realtime``: plays one step per recorded dt of wall time; a command is compared when it comes,
+  if its stamp is a step already played.
+
+It applies nothing and records nothing. Every command is compared with the command the bag holds
+for the same segment and stamp: ``/diagnostics`` carries, after each step, the largest absolute
+difference |command - recorded| of that step (``step_max_abs_diff``, N or N m, and per segment
+``diff_segment_<k>``), the running maximum (``max_abs_diff``, and ``max_rel_diff`` relative to
+the largest recorded magnitude of that segment), and the driver keys of every driver
+(``step``, ``failed_segments``, ``command_timeouts``, ``rejected_commands``, ``late_commands``).
+Level WARN when ``max_abs_diff`` exceeds ``command_tolerance`` or a segment failed. The last line
+on stdout is the summary: ``replay: <n> steps, <m> commands compared, max |command - recorded| =
+<x> (relative <y>), <f> failed segments``.
+
+Parameters: ``bag`` (required), ``namespace`` (/arm), ``mode`` (lockstep | realtime),
+``command_timeout_s`` (2.0), ``wait_for_subscribers`` (["controllers", "recorder"], as the
+simulator), ``startup_timeout_s`` (60), ``settle_s`` (0.3), ``command_tolerance`` (1e-9, N / N m),
+``first_step`` / ``n_steps`` (0 / 0: the whole bag).
+Exit status: 0 after the last step, 1 when the bag cannot be played, 2 when the subscribers never
+matched.
+Run: ``python -m cosserat_sim.ros.replay_node --ros-args -p bag:=out/run1/bag``
+"""
+from __future__ import annotations
+
+import re
+import sys
+import time as wallclock
+from dataclasses import dataclass, field
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from arm_interface import wire
+from arm_interface.ros_wire import WireError, qos_profile, stamp_ns, time_msg_from_ns, unpack_command, unpack_state
+
+EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
+_CONTROLLER_NAME = re.compile(r"^(?:.*/)?segment_controller_([1-9][0-9]*)$")
+
+
+# ---- the recorded run (no rclpy node) ----------------------------------------------------------
+@dataclass
+class RecordedRun:
+    """The complete steps of a bag: T stamps, at each one every segment's state (and command).
+
+    stamps: (T,) int ns, increasing; states[k][i]: the recorded JointState of segment k at
+    stamps[i]; commands[k]: stamp ns -> (n_k, 6) recorded actuation (N, N m); nodes[k]: global
+    node indices of segment k; scale[k]: largest recorded |actuation| of segment k (>= tiny).
+    """
+
+    stamps: np.ndarray
+    segments: list[int]
+    nodes: dict[int, tuple[int, ...]]
+    states: dict[int, list[JointState]]
+    commands: dict[int, dict[int, np.ndarray]]
+    scale: dict[int, float]
+    description: str | None = None
+    dropped_steps: int = 0  #: stamps at which some segment's state is missing
+    bad_messages: int = 0  #: recorded messages that violate the wire contract (skipped)
+
+    @property
+    def dt(self) -> float:
+        """Recorded sample period, s (median stamp difference)."""
+        return float(np.median(np.diff(self.stamps))) / 1e9 if self.stamps.size > 1 else 0.1
+
+    def difference(self, k: int, stamp: int, actuation: np.ndarray) -> float | None:
+        """max |actuation - recorded| at (segment k, stamp); None if the bag has no command there."""
+        rec = self.commands.get(k, {}).get(stamp)
+        return None if rec is None else float(np.max(np.abs(actuation - rec)))
+
+
+def load_run(bag: str, namespace: str = wire.DEFAULT_NAMESPACE, first_step: int = 0,
+             n_steps: int = 0) -> RecordedRun:
+    """Read a bag's per-segment states and commands. Raises ValueError when nothing is playable."""
+    from cosserat_sim.ros.bag_writer import read_bag
+
+    ns = wire.normalize_namespace(namespace)
+    states: dict[int, dict[int, JointState]] = {}
+    nodes: dict[int, tuple[int, ...]] = {}
+    raw_commands: dict[int, list[JointState]] = {}
+    description, bad = None, 0
+    for item in read_bag(bag, allow_truncated=True):
+        parsed = wire.parse_segment_topic(item.topic)
+        if parsed is None:
+            if item.topic == ns + "/description":
+                description = item.msg.data
+            continue
+        topic_ns, k, kind = parsed
+        if topic_ns != ns:
+            continue
+        if kind == "state":
+            try:
+                _, seg_nodes, _, _ = unpack_state(item.msg)
+            except WireError:
+                bad += 1
+                continue
+            if nodes.setdefault(k, tuple(seg_nodes)) != tuple(seg_nodes):
+                bad += 1
+                continue
+            states.setdefault(k, {}).setdefault(stamp_ns(item.msg), item.msg)
+        elif kind == "command":
+            raw_commands.setdefault(k, []).append(item.msg)
+    if not states:
+        raise ValueError(f"{bag}: no state messages under {ns or '/'}/segment_<k>/state")
+    segments = sorted(states)
+    all_stamps = sorted(set().union(*(set(s) for s in states.values())))
+    complete = [t for t in all_stamps if all(t in states[k] for k in segments)]
+    chosen = complete[first_step:]
+    if n_steps > 0:
+        chosen = chosen[:n_steps]
+    if not chosen:
+        raise ValueError(f"{bag}: no step with a state of every segment {segments}")
+    commands: dict[int, dict[int, np.ndarray]] = {k: {} for k in segments}
+    for k, msgs in raw_commands.items():
+        if k not in nodes:
+            continue
+        for msg in msgs:
+            try:
+                _, actuation = unpack_command(msg, nodes[k])
+            except WireError:
+                bad += 1
+                continue
+            commands[k].setdefault(stamp_ns(msg), actuation)  # the first valid answer counts
+    scale = {k: max((float(np.max(np.abs(a))) for a in commands[k].values()), default=0.0) or 1e-300
+             for k in segments}
+    return RecordedRun(np.array(chosen, dtype=np.int64), segments, nodes,
+                       {k: [states[k][t] for t in chosen] for k in segments}, commands, scale,
+                       description, len(all_stamps) - len(complete), bad)
+
+
+@dataclass
+class Comparison:
+    """Running comparison of live commands with the recorded ones."""
+
+    compared: int = 0
+    missing_recorded: int = 0  #: live commands for which the bag holds none
+    max_abs: float = 0.0
+    max_rel: float = 0.0
+    step: dict[int, float] = field(default_factory=dict)  #: segment -> diff at the current step
+
+    def add(self, run: RecordedRun, k: int, stamp: int, actuation: np.ndarray) -> None:
+        d = run.difference(k, stamp, actuation)
+        if d is None:
+            self.missing_recorded += 1
+            return
+        self.compared += 1
+        self.step[k] = d
+        self.max_abs = max(self.max_abs, d)
+        self.max_rel = max(self.max_rel, d / run.scale[k])
+
+
+# ---- the node ------------------------------------------------------------------------------------
+class ReplayNode(Node):
+    """See the module docstring. ``done`` resolves to the process exit status."""
+
+    def __init__(self) -> None:
+        super().__init__("replay")
+        p = {name: self.declare_parameter(name, default).value for name, default in (
+            ("bag", ""), ("namespace", wire.DEFAULT_NAMESPACE), ("mode", "lockstep"),
+            ("command_timeout_s", 2.0), ("startup_timeout_s", 60.0), ("settle_s", 0.3),
+            ("command_tolerance", 1e-9), ("first_step", 0), ("n_steps", 0),
+            ("wait_for_subscribers", ["controllers", "recorder"]))}
+        if not p["bag"]:
+            raise ValueError("parameter 'bag' (the recorded bag directory) is required")
+        if p["mode"] not in ("lockstep", "realtime"):
+            raise ValueError(f"parameter 'mode' must be lockstep or realtime, got {p['mode']!r}")
+        self.mode, self.ns = p["mode"], p["namespace"]
+        self.timeout_s, self.startup_timeout_s = float(p["command_timeout_s"]), float(p["startup_timeout_s"])
+        self.settle_s, self.tolerance = float(p["settle_s"]), float(p["command_tolerance"])
+        self.run = load_run(p["bag"], self.ns, int(p["first_step"]), int(p["n_steps"]))
+        self.segments = self.run.segments
+        self.wait = [str(x).strip() for x in p["wait_for_subscribers"] if str(x).strip()]
+
+        self.clock_pub = self.create_publisher(Clock, wire.CLOCK_TOPIC, qos_profile("clock"))
+        self.state_pubs = {k: self.create_publisher(JointState, wire.state_topic(k, self.ns), qos_profile("state"))
+                           for k in self.segments}
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
+                                                     qos_profile("diagnostics"))
+        self.command_subs = {k: self.create_subscription(JointState, wire.command_topic(k, self.ns),
+                                                         lambda m, k=k: self._on_command(k, m), qos_profile("command"))
+                             for k in self.segments}
+        if self.run.description is not None:
+            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.create_publisher(String, wire.normalize_namespace(self.ns) + "/description",
+                                  latched).publish(String(data=self.run.description))
+
+        self.done = Future()
+        self.index = -1
+        self.t_ns = -1
+        self.started = self.waiting = False
+        self.pending: set[int] = set()
+        self.answered: set[int] = set()
+        self.failed: set[int] = set()
+        self.timeouts = {k: 0 for k in self.segments}
+        self.rejected = self.late = 0
+        self.cmp = Comparison()
+        self.created = wallclock.monotonic()
+        self.matched_since: float | None = None
+        self.published_at = 0.0
+        self.clock_msg = Clock()
+        self.startup_timer = self.create_timer(0.05, self._check_startup)
+        self.watchdog = self.create_timer(min(0.05, self.timeout_s / 5.0), self._watchdog)
+        self.tick_timer = None
+        self.get_logger().info(
+            f"replaying {self.run.stamps.size} steps of {p['bag']} ({len(self.segments)} segments, "
+            f"dt = {self.run.dt:g} s, {self.mode}); {sum(map(len, self.run.commands.values()))} recorded "
+            f"commands; waiting for {self.wait}")
+
+    # ---- start-up: the simulator's rule (hardware_driver.md, start-up) ------------------------
+    @staticmethod
+    def _names(endpoints) -> set[str]:
+        return {e.node_name for e in endpoints} | {(e.node_namespace.rstrip("/") + "/" + e.node_name) for e in endpoints}
+
+    def missing_subscribers(self) -> list[str]:
+        missing = []
+        for k in self.segments:
+            topic, ctopic = wire.state_topic(k, self.ns), wire.command_topic(k, self.ns)
+            subs = self.get_subscriptions_info_by_topic(topic)
+            pubs = self.get_publishers_info_by_topic(ctopic)
+            sub_names, needed = self._names(subs), 0
+            for name in self.wait:
+                m = _CONTROLLER_NAME.match(name)
+                if name == "controllers":
+                    needed += 1
+                    both = {(e.node_namespace, e.node_name) for e in subs} & {(e.node_namespace, e.node_name) for e in pubs}
+                    if not both or self.command_subs[k].get_publisher_count() < 1:
+                        missing.append(f"a controller subscribing {topic} and publishing {ctopic}")
+                elif m:
+                    if int(m.group(1)) == k:
+                        needed += 1
+                        if name.lstrip("/") not in {n.lstrip("/") for n in sub_names & self._names(pubs)}:
+                            missing.append(f"{name} on {topic} and {ctopic}")
+                else:
+                    needed += 1
+                    if name.lstrip("/") not in {n.lstrip("/") for n in sub_names}:
+                        missing.append(f"{name} on {topic}")
+            if self.state_pubs[k].get_subscription_count() < needed:
+                missing.append(f"{topic}: {self.state_pubs[k].get_subscription_count()} of {needed} matched")
+        return missing
+
+    def _check_startup(self) -> None:
+        now = wallclock.monotonic()
+        missing = self.missing_subscribers()
+        if missing:
+            self.matched_since = None
+            if now - self.created > self.startup_timeout_s:
+                self._finish(EXIT_STARTUP_FAILED, DiagnosticStatus.ERROR,
+                             f"subscribers not matched after {self.startup_timeout_s:.0f} s: " + "; ".join(missing[:4]))
+            return
+        if self.matched_since is None:
+            self.matched_since = now
+        elif now - self.matched_since >= self.settle_s:
+            self.startup_timer.cancel()
+            self.started = True
+            print(f"started {self.run.stamps.size} steps ({self.mode}): all subscribers matched", flush=True)
+            self._play_next()
+            if self.mode == "realtime":
+                self.tick_timer = self.create_timer(self.run.dt, self._tick)
+
+    # ---- per step ---------------------------------------------------------------------------
+    def _play_next(self) -> None:
+        """Report the step just answered, then publish the next recorded step (or finish)."""
+        if self.index >= 0:
+            self._publish_diagnostics()
+        self.index += 1
+        if self.index >= self.run.stamps.size:
+            self._finish(EXIT_OK, *self._status(), summary=True)
+            return
+        self.t_ns = int(self.run.stamps[self.index])
+        self.cmp.step = {}
+        time_msg_from_ns(self.t_ns, self.clock_msg.clock)
+        self.clock_pub.publish(self.clock_msg)
+        self.pending = set(self.segments) - self.failed  # all failed: the watchdog steps on
+        self.answered: set[int] = set()
+        self.waiting = self.mode == "lockstep"
+        self.published_at = wallclock.monotonic()
+        for k in self.segments:
+            self.state_pubs[k].publish(self.run.states[k][self.index])
+
+    def _on_command(self, k: int, msg: JointState) -> None:
+        t_ns = stamp_ns(msg)
+        if not self.started or t_ns > self.t_ns:
+            self.rejected += 1  # not a stamp of a step played so far
+            return
+        if self.mode == "lockstep" and (t_ns != self.t_ns or k in self.answered):
+            if t_ns < self.t_ns:
+                self.late += 1
+            else:
+                self.rejected += 1  # a second answer to the same step
+            return
+        try:
+            _, actuation = unpack_command(msg, self.run.nodes[k])
+        except WireError as exc:
+            self.rejected += 1
+            self.get_logger().warning(f"segment {k}: rejected command: {exc}", throttle_duration_sec=1.0)
+            return
+        self.cmp.add(self.run, k, t_ns, actuation)
+        if self.mode == "realtime":
+            return
+        self.answered.add(k)
+        self.failed.discard(k)  # answered in time again
+        self.pending.discard(k)
+        if self.waiting and not self.pending:
+            self.waiting = False
+            self._play_next()
+
+    def _watchdog(self) -> None:
+        if not self.waiting or wallclock.monotonic() - self.published_at < self.timeout_s:
+            return
+        for k in self.pending:
+            self.timeouts[k] += 1
+        self.failed |= self.pending
+        self.get_logger().error(f"segments {sorted(self.pending)}: no command for t = {self.t_ns / 1e9:.6f} s "
+                                f"within {self.timeout_s} s: marked failed")
+        self.waiting = False
+        self._play_next()
+
+    def _tick(self) -> None:
+        if not self.done.done():
+            self._play_next()
+
+    # ---- reporting ---------------------------------------------------------------------------
+    def _status(self) -> tuple[bytes, str]:
+        problems = []
+        if self.cmp.max_abs > self.tolerance:
+            problems.append(f"commands differ from the recording by up to {self.cmp.max_abs:.3g}")
+        if self.failed:
+            problems.append(f"failed segments {sorted(self.failed)}")
+        if self.rejected:
+            problems.append(f"{self.rejected} rejected commands")
+        return (DiagnosticStatus.WARN, "; ".join(problems)) if problems else (DiagnosticStatus.OK, "commands match the recording")
+
+    def _publish_diagnostics(self, level: bytes | None = None, message: str | None = None) -> None:
+        if level is None:
+            level, message = self._status()
+        values = {
+            "mode": self.mode, "step": self.index, "n_steps": int(self.run.stamps.size),
+            "time_s": f"{self.t_ns / 1e9:.9g}",
+            "failed_segments": ",".join(map(str, sorted(self.failed))),
+            "command_timeouts": ",".join(f"{k}:{n}" for k, n in self.timeouts.items() if n),
+            "rejected_commands": self.rejected, "late_commands": self.late,
+            "step_max_abs_diff": f"{max(self.cmp.step.values(), default=0.0):.6g}",
+            "max_abs_diff": f"{self.cmp.max_abs:.6g}", "max_rel_diff": f"{self.cmp.max_rel:.6g}",
+            "commands_compared": self.cmp.compared, "commands_not_recorded": self.cmp.missing_recorded,
+        }
+        values.update({f"diff_segment_{k}": f"{d:.6g}" for k, d in sorted(self.cmp.step.items())})
+        msg = DiagnosticArray()
+        time_msg_from_ns(max(self.t_ns, 0), msg.header.stamp)
+        msg.status = [DiagnosticStatus(level=level, name="soft_arm/replay", hardware_id="replay", message=message,
+                                       values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
+        self.diagnostics_pub.publish(msg)
+
+    def summary(self) -> str:
+        return (f"replay: {max(self.index, 0)} steps, {self.cmp.compared} commands compared, max |command - "
+                f"recorded| = {self.cmp.max_abs:.3g} (relative {self.cmp.max_rel:.3g}), "
+                f"{len(self.failed)} failed segments, {self.rejected} rejected, "
+                f"{self.cmp.missing_recorded} not in the recording")
+
+    def _finish(self, code: int, level: bytes, message: str, summary: bool = False) -> None:
+        for timer in (self.startup_timer, self.watchdog, self.tick_timer):
+            if timer is not None:
+                timer.cancel()
+        self.waiting = False
+        self._publish_diagnostics(level, ("finished: " if summary else "") + message)
+        print(self.summary() if summary else f"error: {message}", flush=True)
+        if not self.done.done():
+            self.done.set_result(code)
+
+
+def spin(node: ReplayNode) -> int:
+    """Spin until the replay is over; give reliable writers a moment to deliver the last samples."""
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    executor.spin_until_future_complete(node.done)
+    executor.spin_until_future_complete(Future(), timeout_sec=0.3)
+    return int(node.done.result()) if node.done.done() else EXIT_RUN_FAILED
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=sys.argv if argv is None else argv)
+    node = None
+    try:
+        node = ReplayNode()
+        return spin(node)
+    except (ValueError, OSError, RuntimeError) as exc:  # no bag, an unreadable one, a bad parameter
+        print(f"replay: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        return EXIT_RUN_FAILED
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        return EXIT_RUN_FAILED
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

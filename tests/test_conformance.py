@@ -1,0 +1,214 @@
+"""`soft-arm conformance`: the suite against real drivers over DDS.
+
+- a tiny reference driver (this file, run as a script: ``python tests/test_conformance.py
+  --ros-args -p defect:=none``) that speaks docs/hardware_driver.md with no physics: it must pass
+  every check, and each deliberate defect (``wrong_names``, ``no_wait``, ``no_lockstep``,
+  ``crash_on_nan``) must fail the check that looks for it;
+- the simulator node, which must pass every check.
+"""
+from __future__ import annotations
+
+import os
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHONPATH = os.pathsep.join(
+    str(ROOT / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller", "reference_gen", "soft_arm")
+)
+VENV_PYTHON = ROOT / ".venv" / "bin" / "python"
+PYTHON = str(VENV_PYTHON if VENV_PYTHON.exists() else sys.executable)
+DEFECTS = ("none", "wrong_names", "no_wait", "no_lockstep", "crash_on_nan")
+
+
+# ---- the tiny driver (a process of its own) ---------------------------------------------------
+def _driver_main() -> int:
+    """A driver with no physics: strains are a fixed function of time plus the last command."""
+    import time
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from arm_interface import wire
+    from arm_interface.config import load_arm
+    from arm_interface.ros_wire import WireError, pack_state, qos_profile, stamp_ns, time_msg, unpack_command
+
+    class TinyDriver(Node):
+        def __init__(self) -> None:
+            super().__init__("tiny_driver")
+            self.defect = self.declare_parameter("defect", "none").value
+            assert self.defect in DEFECTS, self.defect
+            arm = load_arm(self.declare_parameter("arm", "hydrogel").value)
+            ns = self.declare_parameter("namespace", "/arm").value
+            self.timeout = float(self.declare_parameter("command_timeout_s", 1.0).value)
+            self.declare_parameter("mode", "lockstep")
+            self.declare_parameter("duration", 0.0)
+            self.dt = arm.dt
+            self.segments = list(range(1, arm.n_segments + 1))
+            self.nodes = {k: tuple(int(j) for j in arm.segment_nodes(k)) for k in self.segments}
+            self.offset = {k: np.zeros((len(v), 6)) for k, v in self.nodes.items()}
+            self.state_pubs = {k: self.create_publisher(JointState, wire.state_topic(k, ns), qos_profile("state"))
+                               for k in self.segments}
+            self.subs = {k: self.create_subscription(JointState, wire.command_topic(k, ns),
+                                                     lambda m, k=k: self.on_command(k, m), qos_profile("command"))
+                         for k in self.segments}
+            self.clock_pub = self.create_publisher(Clock, wire.CLOCK_TOPIC, qos_profile("clock"))
+            self.diag_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC, qos_profile("diagnostics"))
+            self.step = 0
+            self.started = False
+            self.waiting = False
+            self.pending: set[int] = set()
+            self.failed: set[int] = set()
+            self.timeouts = {k: 0 for k in self.segments}
+            self.rejected = self.late = 0
+            self.published_at = 0.0
+            self.create_timer(0.02, self.tick)
+            self.create_timer(0.2, self.diagnostics)
+
+        def ready(self) -> bool:
+            # controller + recorder on every state topic, a controller on every command topic
+            return all(self.state_pubs[k].get_subscription_count() >= 2 and self.subs[k].get_publisher_count() >= 1
+                       for k in self.segments)
+
+        def tick(self) -> None:
+            if not self.started:
+                if self.defect == "no_wait" or self.ready():
+                    self.started = True
+                    self.publish()
+                return
+            late = time.monotonic() - self.published_at
+            if self.defect == "no_lockstep" and late >= 0.05:
+                self.advance()
+            elif self.waiting and late > self.timeout:
+                for k in self.pending:
+                    self.timeouts[k] += 1
+                self.failed |= self.pending
+                self.advance()
+
+        def publish(self) -> None:
+            t = self.step * self.dt
+            self.t_ns = wire.seconds_to_nanoseconds(t)
+            self.clock_pub.publish(Clock(clock=time_msg(t)))
+            for k in self.segments:
+                n = len(self.nodes[k])
+                strain = np.tile([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (n, 1)) + 0.01 * np.sin(t) + 1e-3 * self.offset[k]
+                nodes = tuple(j - 1 for j in self.nodes[k]) if self.defect == "wrong_names" else self.nodes[k]
+                self.state_pubs[k].publish(pack_state(None, t, nodes, strain, np.full((n, 6), 0.01 * np.cos(t))))
+            self.pending = set(self.segments) - self.failed
+            self.waiting = True
+            self.published_at = time.monotonic()
+
+        def on_command(self, k: int, msg: JointState) -> None:
+            if self.defect == "crash_on_nan" and not np.isfinite(np.asarray(msg.effort)).all():
+                raise RuntimeError("NaN in a command")
+            if stamp_ns(msg) != self.t_ns:
+                self.late += 1
+                return
+            try:
+                _, actuation = unpack_command(msg, self.nodes[k])
+            except WireError:
+                self.rejected += 1
+                return
+            self.offset[k] = actuation
+            self.failed.discard(k)
+            self.pending.discard(k)
+            if self.waiting and not self.pending and self.defect != "no_lockstep":
+                self.advance()
+
+        def advance(self) -> None:
+            self.waiting = False
+            self.step += 1
+            self.publish()
+
+        def diagnostics(self) -> None:
+            level = DiagnosticStatus.WARN if self.failed or self.rejected else DiagnosticStatus.OK
+            values = {"step": self.step, "failed_segments": ",".join(map(str, sorted(self.failed))),
+                      "command_timeouts": ",".join(f"{k}:{n}" for k, n in self.timeouts.items() if n),
+                      "rejected_commands": self.rejected, "late_commands": self.late}
+            status = DiagnosticStatus(level=level, name="tiny_driver", message="running",
+                                      values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+            self.diag_pub.publish(DiagnosticArray(status=[status]))
+
+    rclpy.init(args=sys.argv)
+    node = TinyDriver()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_driver_main())
+
+
+# ---- tests ------------------------------------------------------------------------------------
+conformance = pytest.importorskip("soft_arm.conformance")
+pytest.importorskip("rclpy")
+
+
+def _tiny(defect: str) -> str:
+    return f"{shlex.quote(PYTHON)} {shlex.quote(__file__)} --ros-args -p defect:={defect}"
+
+
+def _run(driver: str, domain_id: int, **kw):
+    report = conformance.run_conformance(driver, domain_id=domain_id, extra_env={"PYTHONPATH": PYTHONPATH}, **kw)
+    print(report.table())
+    return report
+
+
+#: defect -> the checks it must fail
+EXPECTED_FAILURES = {
+    "wrong_names": {"joint_names"},
+    "no_wait": {"waits_for_subscribers"},
+    "no_lockstep": {"lockstep"},
+    "crash_on_nan": {"bad_commands_survive"},
+}
+
+
+def test_reference_driver_passes(ros_domain_id):
+    report = _run(_tiny("none"), ros_domain_id, steps=16)
+    assert [c.name for c in report.checks] == [n for n, _ in conformance.CHECKS]
+    assert report.passed, report.table() + "\n" + report.driver_log
+
+
+@pytest.mark.parametrize("defect", ["no_wait", "no_lockstep", "crash_on_nan"])
+def test_suite_catches_defect(defect, ros_domain_id):
+    report = _run(_tiny(defect), ros_domain_id, steps=12)
+    failed = {c.name for c in report.failed}
+    assert EXPECTED_FAILURES[defect] <= failed, report.table()
+
+
+def test_cli_catches_wrong_names(ros_domain_id, capsys, monkeypatch):
+    """Through the CLI: exit status 1, and a defect of one kind fails that check alone."""
+    monkeypatch.setenv("PYTHONPATH", PYTHONPATH)
+    code = conformance.main(["--driver", _tiny("wrong_names"), "--domain-id", str(ros_domain_id), "--steps", "8"])
+    out = capsys.readouterr().out
+    assert code == 1, out
+    rows = {line.split()[0]: line.split()[1] for line in out.splitlines()
+            if line.split() and line.split()[0] in dict(conformance.CHECKS)}
+    assert len(rows) == len(conformance.CHECKS), out
+    assert {name for name, result in rows.items() if result == "FAIL"} == EXPECTED_FAILURES["wrong_names"], out
+
+
+def test_driver_that_does_not_start(ros_domain_id):
+    report = _run(f"{shlex.quote(PYTHON)} -c 'import sys; sys.exit(3)'", ros_domain_id, steps=8, startup_timeout=5.0)
+    assert not report.passed
+    assert "exited with code 3" in report.check("driver_starts").reason
+
+
+def test_simulator_passes(ros_domain_id):
+    report = _run(conformance.DEFAULT_DRIVER.replace(shlex.quote(sys.executable), shlex.quote(PYTHON)),
+                  ros_domain_id, steps=16)
+    assert report.passed, report.table() + "\n" + report.driver_log
