@@ -2,8 +2,10 @@
 # Keys are node names under any namespace ("/**/<node>"; the default namespace is /arm). Each
 # parameter is set under exactly one key, never under both "/**" and a node key (DESIGN.md 7).
 # The distributed system runs sampled timing: the command computed from the state at t_i is held
-# over t_i -> t_{i+1}, so the feedback gains stay below 1 (p = 1 is marginal, DESIGN.md 4) and the
-# reference is fed forward.
+# over t_i -> t_{i+1}. The controllers' gains are the "integral" preset of segment_controller.law
+# (p = 1, v = 0.5, i = 1/s): with the one-sample delay, p = v = 1 leaves a pole at z = -1
+# (DESIGN.md 4), which v = 0.5 damps, and the integral removes the gravity/drag error that internal
+# actuators cannot cancel. p = v = 1, i = 0 is the paper's law.
 
 /**/simulator:
   ros__parameters:
@@ -23,19 +25,21 @@
 
 /**/recorder:
   ros__parameters:
-    output_dir: out/bag         # rosbag2 directory (metadata.yaml + .mcap)
+    output: out/bag             # rosbag2 directory (metadata.yaml + .mcap)
     use_sim_time: true
 
 /**/segment_controller_1:
   ros__parameters:
     arm: hydrogel
     segment: 1
-    p1: 0.5                     # Kp1 = p1 Kse
+    p1: 1.0                     # Kp1 = p1 Kse
     v1: 0.5                     # Kv1 = v1 Bse
-    p2: 0.5                     # Kp2 = p2 Kbt
+    p2: 1.0                     # Kp2 = p2 Kbt
     v2: 0.5                     # Kv2 = v2 Bbt
     km1: 0.0                    # Km1 = km1 rho A
     km2: 0.0                    # Km2 = km2 rho J
+    i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
+    i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
     use_sim_time: true
 
@@ -43,12 +47,14 @@
   ros__parameters:
     arm: hydrogel
     segment: 2
-    p1: 0.5                     # Kp1 = p1 Kse
+    p1: 1.0                     # Kp1 = p1 Kse
     v1: 0.5                     # Kv1 = v1 Bse
-    p2: 0.5                     # Kp2 = p2 Kbt
+    p2: 1.0                     # Kp2 = p2 Kbt
     v2: 0.5                     # Kv2 = v2 Bbt
     km1: 0.0                    # Km1 = km1 rho A
     km2: 0.0                    # Km2 = km2 rho J
+    i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
+    i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
     use_sim_time: true
 
@@ -56,12 +62,14 @@
   ros__parameters:
     arm: hydrogel
     segment: 3
-    p1: 0.5                     # Kp1 = p1 Kse
+    p1: 1.0                     # Kp1 = p1 Kse
     v1: 0.5                     # Kv1 = v1 Bse
-    p2: 0.5                     # Kp2 = p2 Kbt
+    p2: 1.0                     # Kp2 = p2 Kbt
     v2: 0.5                     # Kv2 = v2 Bbt
     km1: 0.0                    # Km1 = km1 rho A
     km2: 0.0                    # Km2 = km2 rho J
+    i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
+    i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
     use_sim_time: true
 
@@ -69,12 +77,14 @@
   ros__parameters:
     arm: hydrogel
     segment: 4
-    p1: 0.5                     # Kp1 = p1 Kse
+    p1: 1.0                     # Kp1 = p1 Kse
     v1: 0.5                     # Kv1 = v1 Bse
-    p2: 0.5                     # Kp2 = p2 Kbt
+    p2: 1.0                     # Kp2 = p2 Kbt
     v2: 0.5                     # Kv2 = v2 Bbt
     km1: 0.0                    # Km1 = km1 rho A
     km2: 0.0                    # Km2 = km2 rho J
+    i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
+    i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
     use_sim_time: true
 
@@ -82,12 +92,14 @@
   ros__parameters:
     arm: hydrogel
     segment: 5
-    p1: 0.5                     # Kp1 = p1 Kse
+    p1: 1.0                     # Kp1 = p1 Kse
     v1: 0.5                     # Kv1 = v1 Bse
-    p2: 0.5                     # Kp2 = p2 Kbt
+    p2: 1.0                     # Kp2 = p2 Kbt
     v2: 0.5                     # Kv2 = v2 Bbt
     km1: 0.0                    # Km1 = km1 rho A
     km2: 0.0                    # Km2 = km2 rho J
+    i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
+    i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
     use_sim_time: true
 
@@ -95,12 +107,14 @@
   ros__parameters:
     arm: hydrogel
     segment: 6
-    p1: 0.5                     # Kp1 = p1 Kse
+    p1: 1.0                     # Kp1 = p1 Kse
     v1: 0.5                     # Kv1 = v1 Bse
-    p2: 0.5                     # Kp2 = p2 Kbt
+    p2: 1.0                     # Kp2 = p2 Kbt
     v2: 0.5                     # Kv2 = v2 Bbt
     km1: 0.0                    # Km1 = km1 rho A
     km2: 0.0                    # Km2 = km2 rho J
+    i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
+    i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
     use_sim_time: true
 
@@ -108,12 +122,14 @@
   ros__parameters:
     arm: hydrogel
     segment: 7
-    p1: 0.5                     # Kp1 = p1 Kse
+    p1: 1.0                     # Kp1 = p1 Kse
     v1: 0.5                     # Kv1 = v1 Bse
-    p2: 0.5                     # Kp2 = p2 Kbt
+    p2: 1.0                     # Kp2 = p2 Kbt
     v2: 0.5                     # Kv2 = v2 Bbt
     km1: 0.0                    # Km1 = km1 rho A
     km2: 0.0                    # Km2 = km2 rho J
+    i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
+    i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
     use_sim_time: true
 
@@ -121,11 +137,13 @@
   ros__parameters:
     arm: hydrogel
     segment: 8
-    p1: 0.5                     # Kp1 = p1 Kse
+    p1: 1.0                     # Kp1 = p1 Kse
     v1: 0.5                     # Kv1 = v1 Bse
-    p2: 0.5                     # Kp2 = p2 Kbt
+    p2: 1.0                     # Kp2 = p2 Kbt
     v2: 0.5                     # Kv2 = v2 Bbt
     km1: 0.0                    # Km1 = km1 rho A
     km2: 0.0                    # Km2 = km2 rho J
+    i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
+    i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
     use_sim_time: true

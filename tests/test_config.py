@@ -204,7 +204,7 @@ NODES_YAML = REPO / "config" / "nodes.yaml"
 NODE_PARAMETERS = {
     "simulator": {"arm", "scenario", "mode", "command_timeout_s", "namespace"},
     "reference": {"arm", "scenario", "horizon_s"},
-    "recorder": {"output_dir"},
+    "recorder": {"output"},
     **{f"segment_controller_{k}": {"arm", "segment", "p1", "v1", "p2", "v2", "km1", "km2",
                                    "timing"} for k in range(1, 9)},
 }
@@ -229,8 +229,14 @@ def test_nodes_yaml_sets_every_parameter_under_one_node_key_only():
         controller = names[f"segment_controller_{k}"]
         assert controller["segment"] == k
         assert controller["timing"] == "sampled"
-        # sampled timing: a one-sample delay makes p = 1 marginal (DESIGN.md 4)
-        assert 0.0 < controller["p1"] < 1.0 and 0.0 < controller["p2"] < 1.0
+        # the library's default gains (sampled timing: v < 1 damps the z = -1 pole that the
+        # one-sample delay gives p = v = 1, DESIGN.md 4)
+        from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS
+
+        default = GAIN_PRESETS[DEFAULT_GAINS]
+        for key in ("p1", "v1", "p2", "v2", "i1", "i2", "km1", "km2"):
+            assert controller[key] == getattr(default, key), key
+        assert controller["v1"] < 1.0 and controller["v2"] < 1.0
 
 
 def test_rcl_accepts_nodes_yaml(ros_env):

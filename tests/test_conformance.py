@@ -131,7 +131,7 @@ def _driver_main() -> int:
         def diagnostics(self) -> None:
             level = DiagnosticStatus.WARN if self.failed or self.rejected else DiagnosticStatus.OK
             values = {"step": self.step, "failed_segments": ",".join(map(str, sorted(self.failed))),
-                      "command_timeouts": ",".join(f"{k}:{n}" for k, n in self.timeouts.items() if n),
+                      "command_timeouts": sum(self.timeouts.values()),
                       "rejected_commands": self.rejected, "late_commands": self.late}
             status = DiagnosticStatus(level=level, name="tiny_driver", message="running",
                                       values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])

@@ -216,6 +216,7 @@ class SegmentController:
         self._history_restarts = 0
         self._error_integral = np.zeros((n, 6))
         self._integrated_until = -math.inf
+        self._matrices_cache: tuple[bytes, LawMatrices] | None = None
 
     # ---- what the controller is -----------------------------------------------------------
     @property
@@ -263,17 +264,25 @@ class SegmentController:
             raise ValueError(f"area_scale must be a scalar or ({n},), got {scale.shape}")
         if not np.all(np.isfinite(scale)) or np.any(scale <= 0.0):
             raise ValueError("area_scale must be finite and > 0")
+        key = scale.tobytes()
+        if self._matrices_cache is not None and self._matrices_cache[0] == key:
+            return self._matrices_cache[1]  # sections change only with the area rule
         props = segment_section_properties(self._segment, scale)
         stiffness = np.hstack([props.shear_extension_stiffness, props.bending_torsion_stiffness])
         damping = np.hstack([props.shear_extension_damping, props.bending_torsion_damping])
         inertia = np.hstack([np.repeat(props.mass_per_length[:, None], 3, axis=1),
                              props.inertia_per_length])
         g = self._gains
-        return LawMatrices(stiffness=stiffness, damping=damping, inertia=inertia,
+        mats = LawMatrices(stiffness=stiffness, damping=damping, inertia=inertia,
                            proportional=g.proportional * stiffness,
                            derivative=g.derivative * damping,
                            acceleration=g.acceleration * inertia,
                            integral=g.integral * stiffness)
+        for a in (stiffness, damping, inertia, mats.proportional, mats.derivative,
+                  mats.acceleration, mats.integral):
+            a.setflags(write=False)
+        self._matrices_cache = (key, mats)
+        return mats
 
     # ---- reference history ----------------------------------------------------------------
     def reset(self, reference: "SegmentReference | None" = None) -> None:

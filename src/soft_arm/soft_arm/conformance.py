@@ -52,8 +52,8 @@ CHECKS: tuple[tuple[str, str], ...] = (
     ("bad_commands_survive", "NaN / wrong length / unknown names / stale stamp: the driver keeps stepping"),
     ("bad_commands_counted", "the rejected commands are counted on /diagnostics"),
     ("failed_segment", "a segment that stops answering: bounded wait, then the driver keeps stepping"),
-    ("failed_segment_reported", "the silent segment is reported failed on /diagnostics"),
-    ("diagnostics", "/diagnostics published with the driver keys (step, failed_segments, ...)"),
+    ("failed_segment_reported", "the silent segment is reported failed on /diagnostics (level WARN)"),
+    ("diagnostics", "/diagnostics: a driver status with step, failed_segments, command_timeouts, rejected_commands"),
     ("shutdown", "the driver is still running at the end and exits within 10 s of SIGINT"),
 )
 
@@ -476,7 +476,7 @@ def _check_endpoints(h: _Harness, ns: str, results) -> None:
 
 
 #: keys every driver status on /diagnostics carries (docs/hardware_driver.md)
-DIAGNOSTIC_KEYS = ("step", "failed_segments", "command_timeouts", "rejected_commands", "late_commands")
+DIAGNOSTIC_KEYS = ("step", "failed_segments", "command_timeouts", "rejected_commands")
 
 
 def _driver_statuses(h: _Harness):
@@ -495,10 +495,6 @@ def _segment_list(text: str) -> set[int]:
     return {int(x) for x in re.findall(r"[0-9]+", text or "")}
 
 
-def _timeouts(text: str) -> dict[int, int]:
-    return {int(k): int(n) for k, n in re.findall(r"([0-9]+):([0-9]+)", text or "")}
-
-
 def _reported_failed(h: _Harness) -> str | None:
     """The status that reports SILENT_SEGMENT failed (level >= WARN), as text, or None: the
     driver status's failed_segments / command_timeouts, or a per-segment status
@@ -511,9 +507,7 @@ def _reported_failed(h: _Harness) -> str | None:
         if pat.search(st.name) and _level(st) >= 1 and str(v.get("failed", "")).lower() in ("true", "1"):
             return f"{st.name!r} level {_level(st)}: failed={v['failed']!r}"
     for _, st, v in _driver_statuses(h):
-        failed = SILENT_SEGMENT in _segment_list(v.get("failed_segments", ""))
-        timed_out = _timeouts(v.get("command_timeouts", "")).get(SILENT_SEGMENT, 0) > 0
-        if _level(st) >= 1 and (failed or timed_out):
+        if _level(st) >= 1 and SILENT_SEGMENT in _segment_list(v.get("failed_segments", "")):
             return (f"{st.name!r} level {_level(st)}: failed_segments={v.get('failed_segments', '')!r}, "
                     f"command_timeouts={v.get('command_timeouts', '')!r}")
     return None
@@ -659,7 +653,7 @@ def _evaluate(h: _Harness, proc, desc, steps, extra, command_timeout, nominal_ok
     results["bad_commands_counted"] = (
         rej >= 3 * n_bad and rej + late >= 4 * n_bad,
         f"rejected_commands = {rej:g}, late_commands = {late:g} (sent {3 * n_bad} malformed: NaN/Inf, "
-        f"wrong length, unknown names; {n_bad} stale)")
+        f"wrong length, unknown names; {n_bad} stale, counted in either)")
 
     # failed segment: kept stepping, and waited (bounded) before doing so
     others = [k for k in h.segments if k != SILENT_SEGMENT]
@@ -679,7 +673,7 @@ def _evaluate(h: _Harness, proc, desc, steps, extra, command_timeout, nominal_ok
     reported = _reported_failed(h)
     results["failed_segment_reported"] = (
         reported is not None, reported or f"no status with level >= WARN listing segment {SILENT_SEGMENT} in "
-                                          f"failed_segments or command_timeouts")
+                                          f"failed_segments (or a segment_{SILENT_SEGMENT} status with failed=true)")
 
     # diagnostics
     with h.lock:

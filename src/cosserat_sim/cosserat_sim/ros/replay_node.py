@@ -16,7 +16,9 @@ for the same segment and stamp: ``/diagnostics`` carries, after each step, the l
 difference |command - recorded| of that step (``step_max_abs_diff``, N or N m, and per segment
 ``diff_segment_<k>``), the running maximum (``max_abs_diff``, and ``max_rel_diff`` relative to
 the largest recorded magnitude of that segment), and the driver keys of every driver
-(``step``, ``failed_segments``, ``command_timeouts``, ``rejected_commands``, ``late_commands``).
+(``step``, ``failed_segments``, ``command_timeouts``, ``rejected_commands``, ``late_commands``),
+plus one status ``soft_arm/replay/segment_<k>`` per segment (``failed``, ``command_timeouts``,
+``diff``).
 Level WARN when ``max_abs_diff`` exceeds ``command_tolerance`` or a segment failed. The last line
 on stdout is the summary: ``replay: <n> steps, <m> commands compared, max |command - recorded| =
 <x> (relative <y>), <f> failed segments``.
@@ -353,7 +355,7 @@ class ReplayNode(Node):
             "mode": self.mode, "step": self.index, "n_steps": int(self.run.stamps.size),
             "time_s": f"{self.t_ns / 1e9:.9g}",
             "failed_segments": ",".join(map(str, sorted(self.failed))),
-            "command_timeouts": ",".join(f"{k}:{n}" for k, n in self.timeouts.items() if n),
+            "command_timeouts": sum(self.timeouts.values()),
             "rejected_commands": self.rejected, "late_commands": self.late,
             "step_max_abs_diff": f"{max(self.cmp.step.values(), default=0.0):.6g}",
             "max_abs_diff": f"{self.cmp.max_abs:.6g}", "max_rel_diff": f"{self.cmp.max_rel:.6g}",
@@ -364,6 +366,14 @@ class ReplayNode(Node):
         time_msg_from_ns(max(self.t_ns, 0), msg.header.stamp)
         msg.status = [DiagnosticStatus(level=level, name="soft_arm/replay", hardware_id="replay", message=message,
                                        values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
+        for k in self.segments:
+            seg = {"failed": k in self.failed, "command_timeouts": self.timeouts[k],
+                   "diff": f"{self.cmp.step[k]:.6g}" if k in self.cmp.step else ""}
+            msg.status.append(DiagnosticStatus(
+                level=DiagnosticStatus.WARN if k in self.failed else DiagnosticStatus.OK,
+                name=f"soft_arm/replay/segment_{k}", hardware_id="replay",
+                message="failed: no command within the timeout" if k in self.failed else "ok",
+                values=[KeyValue(key=key, value=str(v)) for key, v in seg.items()]))
         self.diagnostics_pub.publish(msg)
 
     def summary(self) -> str:
