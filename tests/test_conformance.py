@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import shlex
-import subprocess
 import sys
 from pathlib import Path
 
@@ -70,6 +69,7 @@ def _driver_main() -> int:
             self.timeouts = {k: 0 for k in self.segments}
             self.rejected = self.late = 0
             self.published_at = 0.0
+            self.matched_at = None
             self.create_timer(0.02, self.tick)
             self.create_timer(0.2, self.diagnostics)
 
@@ -80,9 +80,13 @@ def _driver_main() -> int:
 
         def tick(self) -> None:
             if not self.started:
-                if self.defect == "no_wait" or self.ready():
-                    self.started = True
+                if self.defect != "no_wait" and not self.ready():
+                    self.matched_at = None
+                elif self.defect == "no_wait" or time.monotonic() - (self.matched_at or time.monotonic()) >= 0.3:
+                    self.started = True  # matched for settle_s = 0.3 s, as the simulator
                     self.publish()
+                elif self.matched_at is None:
+                    self.matched_at = time.monotonic()
                 return
             late = time.monotonic() - self.published_at
             if self.defect == "no_lockstep" and late >= 0.05:
@@ -162,8 +166,9 @@ def _tiny(defect: str) -> str:
     return f"{shlex.quote(PYTHON)} {shlex.quote(__file__)} --ros-args -p defect:={defect}"
 
 
-def _run(driver: str, domain_id: int, **kw):
-    report = conformance.run_conformance(driver, domain_id=domain_id, extra_env={"PYTHONPATH": PYTHONPATH}, **kw)
+def _run(driver: str, domain_id: int, log_dir, **kw):
+    report = conformance.run_conformance(driver, domain_id=domain_id, extra_env={"PYTHONPATH": PYTHONPATH},
+                                         log_dir=log_dir, **kw)
     print(report.table())
     return report
 
@@ -177,23 +182,24 @@ EXPECTED_FAILURES = {
 }
 
 
-def test_reference_driver_passes(ros_domain_id):
-    report = _run(_tiny("none"), ros_domain_id, steps=16)
+def test_reference_driver_passes(ros_domain_id, tmp_path):
+    report = _run(_tiny("none"), ros_domain_id, tmp_path, steps=16)
     assert [c.name for c in report.checks] == [n for n, _ in conformance.CHECKS]
     assert report.passed, report.table() + "\n" + report.driver_log
 
 
 @pytest.mark.parametrize("defect", ["no_wait", "no_lockstep", "crash_on_nan"])
-def test_suite_catches_defect(defect, ros_domain_id):
-    report = _run(_tiny(defect), ros_domain_id, steps=12)
+def test_suite_catches_defect(defect, ros_domain_id, tmp_path):
+    report = _run(_tiny(defect), ros_domain_id, tmp_path, steps=12)
     failed = {c.name for c in report.failed}
     assert EXPECTED_FAILURES[defect] <= failed, report.table()
 
 
-def test_cli_catches_wrong_names(ros_domain_id, capsys, monkeypatch):
+def test_cli_catches_wrong_names(ros_domain_id, capsys, monkeypatch, tmp_path):
     """Through the CLI: exit status 1, and a defect of one kind fails that check alone."""
     monkeypatch.setenv("PYTHONPATH", PYTHONPATH)
-    code = conformance.main(["--driver", _tiny("wrong_names"), "--domain-id", str(ros_domain_id), "--steps", "8"])
+    code = conformance.main(["--driver", _tiny("wrong_names"), "--domain-id", str(ros_domain_id), "--steps", "8",
+                             "--log-dir", str(tmp_path)])
     out = capsys.readouterr().out
     assert code == 1, out
     rows = {line.split()[0]: line.split()[1] for line in out.splitlines()
@@ -202,13 +208,14 @@ def test_cli_catches_wrong_names(ros_domain_id, capsys, monkeypatch):
     assert {name for name, result in rows.items() if result == "FAIL"} == EXPECTED_FAILURES["wrong_names"], out
 
 
-def test_driver_that_does_not_start(ros_domain_id):
-    report = _run(f"{shlex.quote(PYTHON)} -c 'import sys; sys.exit(3)'", ros_domain_id, steps=8, startup_timeout=5.0)
+def test_driver_that_does_not_start(ros_domain_id, tmp_path):
+    report = _run(f"{shlex.quote(PYTHON)} -c 'import sys; sys.exit(3)'", ros_domain_id, tmp_path, steps=8,
+                  startup_timeout=5.0)
     assert not report.passed
     assert "exited with code 3" in report.check("driver_starts").reason
 
 
-def test_simulator_passes(ros_domain_id):
+def test_simulator_passes(ros_domain_id, tmp_path):
     report = _run(conformance.DEFAULT_DRIVER.replace(shlex.quote(sys.executable), shlex.quote(PYTHON)),
-                  ros_domain_id, steps=16)
+                  ros_domain_id, tmp_path, steps=16)
     assert report.passed, report.table() + "\n" + report.driver_log

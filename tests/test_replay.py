@@ -22,7 +22,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from arm_interface import wire  # noqa: E402
-from arm_interface.ros_wire import pack_command, pack_state, qos_profile, time_msg_from_ns  # noqa: E402
+from arm_interface.ros_wire import pack_command, pack_state, qos_profile  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHONPATH = os.pathsep.join(
@@ -53,7 +53,7 @@ def _reference(scenario, nodes, times):
 def _write_bag(path: Path) -> dict[tuple[int, int], np.ndarray]:
     """States near the reference, the law's commands for them; returns (step, segment) -> command."""
     from cosserat_sim.ros.bag_writer import BagWriter
-    from segment_controller.law import ControlGains, SegmentController
+    from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS, SegmentController
 
     scenario = _scenario()
     arm = scenario.arm
@@ -64,7 +64,8 @@ def _write_bag(path: Path) -> dict[tuple[int, int], np.ndarray]:
             bag.add_topic(wire.state_topic(k), wire.STATE_TYPE)
             bag.add_topic(wire.command_topic(k), wire.COMMAND_TYPE)
         log = time.time_ns()
-        controllers = {k: SegmentController(arm.segment(k), ControlGains(), "sampled") for k in range(1, 9)}
+        gains = GAIN_PRESETS[DEFAULT_GAINS]  # what a controller node uses by default
+        controllers = {k: SegmentController(arm.segment(k), gains, "sampled") for k in range(1, 9)}
         refs = {k: _reference(scenario, arm.segment_nodes(k), times) for k in controllers}
         for i in range(N_STEPS):
             for k, ctl in controllers.items():
@@ -102,6 +103,51 @@ def _stop(procs: list[subprocess.Popen]) -> None:
             p.wait(timeout=5)
 
 
+class _Recorder:
+    """A node named ``recorder`` in this process: every state topic and the replay's statuses."""
+
+    def __init__(self, domain_id: int):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("recorder", context=self.context)
+        self.states: dict[int, list] = {k: [] for k in range(1, 9)}
+        self.walls: dict[int, list[float]] = {k: [] for k in range(1, 9)}
+        self.statuses: list = []
+        for k in self.states:
+            self.node.create_subscription(JointState, wire.state_topic(k), lambda m, k=k: self._on_state(k, m),
+                                          qos_profile("state", 1000))
+        self.node.create_subscription(
+            DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
+            lambda m: self.statuses.extend(s for s in m.status if s.name == "soft_arm/replay"),
+            qos_profile("diagnostics", 1000))
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin)
+        self.thread.start()
+
+    def _on_state(self, k: int, msg) -> None:
+        self.states[k].append(msg)
+        self.walls[k].append(time.monotonic())
+
+    def _spin(self) -> None:
+        while not self.stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _stamps(msgs) -> list[int]:
+    return [m.header.stamp.sec * wire.NS_PER_S + m.header.stamp.nanosec for m in msgs]
+
+
 def test_load_run_reads_complete_steps(tmp_path):
     from cosserat_sim.ros.bag_writer import BagWriter
     from cosserat_sim.ros.replay_node import load_run
@@ -129,38 +175,14 @@ def test_load_run_reads_complete_steps(tmp_path):
 
 
 def test_replay_compares_controller_commands_with_recording(tmp_path, ros_domain_id):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-
     bag_dir = tmp_path / "bag"
     recorded = _write_bag(bag_dir)
     env = dict(os.environ, PYTHONPATH=PYTHONPATH, ROS_DOMAIN_ID=str(ros_domain_id),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     run_args = ["-p", "arm:=hydrogel", "-p", "scenario:=bending"]
 
-    # this process is the recorder the replay waits for: it sees the replayed states and /diagnostics
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain_id)
-    node = rclpy.create_node("recorder", context=context)
-    states: dict[int, list] = {k: [] for k in range(1, 9)}
-    statuses: list = []
-    for k in states:
-        node.create_subscription(JointState, wire.state_topic(k), lambda m, k=k: states[k].append(m),
-                                 qos_profile("state", 1000))
-    node.create_subscription(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
-                             lambda m: statuses.extend(s for s in m.status if s.name == "soft_arm/replay"),
-                             qos_profile("diagnostics", 1000))
-    executor = rclpy.executors.SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-
-    spinner = threading.Thread(target=spin)
-    spinner.start()
-
+    recorder = _Recorder(ros_domain_id)  # the recorder the replay waits for
+    states, statuses = recorder.states, recorder.statuses
     procs = []
     try:
         procs.append(_start(["-m", "reference_gen.ros.reference_node", "--ros-args", *run_args,
@@ -176,18 +198,14 @@ def test_replay_compares_controller_commands_with_recording(tmp_path, ros_domain
         time.sleep(0.3)
     finally:
         _stop(procs)
-        stop.set()
-        spinner.join(timeout=5)
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        recorder.close()
     out = (tmp_path / "replay.log").read_text()
     logs = "\n".join(f"--- {p.name}\n{p.read_text()[-800:]}" for p in sorted(tmp_path.glob("*.log")))
     assert code == 0, logs
 
     # the recorded states, unchanged, in order, each once
     for k, msgs in states.items():
-        assert [m.header.stamp.sec * wire.NS_PER_S + m.header.stamp.nanosec for m in msgs] == \
-               [wire.seconds_to_nanoseconds(i * 0.1) for i in range(N_STEPS)], k
+        assert _stamps(msgs) == [wire.seconds_to_nanoseconds(i * 0.1) for i in range(N_STEPS)], k
     # one status per replayed step; the altered command shows up at its step and segment only
     per_step = {int(v["step"]): v for v in ({kv.key: kv.value for kv in s.values} for s in statuses)
                 if v["step"] != str(N_STEPS)}
@@ -205,3 +223,51 @@ def test_replay_compares_controller_commands_with_recording(tmp_path, ros_domain
     last = statuses[-1]
     assert "finished" in last.message and int.from_bytes(last.level, "little") == 1  # WARN: differs
     assert f"{8 * N_STEPS} commands compared" in out and "max |command - recorded| = 0.25" in out, out
+
+
+def test_replay_passes_conformance(tmp_path, ros_domain_id):
+    """The replay is a driver like the simulator: the conformance suite passes it."""
+    from cosserat_sim.ros.bag_writer import BagWriter
+    from soft_arm.conformance import run_conformance
+
+    n_steps = 400  # more than the suite consumes (about 20): it must still be stepping when stopped
+    bag_dir = tmp_path / "bag"
+    rate = np.zeros((10, 6))
+    with BagWriter(bag_dir) as bag:
+        for k in range(1, 9):
+            bag.add_topic(wire.state_topic(k), wire.STATE_TYPE)
+        for i in range(n_steps):
+            strain = np.tile([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (10, 1)) + 1e-3 * np.sin(0.1 * i)
+            for k in range(1, 9):
+                nodes = list(range(10 * k - 9, 10 * k + 1))
+                bag.write_message(wire.state_topic(k), pack_state(None, 0.1 * i, nodes, strain, rate), i)
+    driver = f"{PYTHON} -m cosserat_sim.ros.replay_node --ros-args -p bag:={bag_dir}"
+    report = run_conformance(driver, domain_id=ros_domain_id, steps=12, extra_env={"PYTHONPATH": PYTHONPATH},
+                             log_dir=tmp_path / "driver")
+    print(report.table())
+    assert report.passed, report.table() + "\n" + report.driver_log
+
+
+def test_replay_realtime_paces_at_recorded_rate(tmp_path, ros_domain_id):
+    """Realtime: one recorded step per recorded dt of wall time, no controllers needed, the
+    handshake waits for the node named in wait_for_subscribers (here the recorder)."""
+    recorded = _write_bag(tmp_path / "bag")
+    env = dict(os.environ, PYTHONPATH=PYTHONPATH, ROS_DOMAIN_ID=str(ros_domain_id),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    recorder = _Recorder(ros_domain_id)
+    replay = _start(["-m", "cosserat_sim.ros.replay_node", "--ros-args", "-p", f"bag:={tmp_path / 'bag'}",
+                     "-p", "mode:=realtime", "-p", "wait_for_subscribers:=['recorder']"], env, tmp_path / "replay.log")
+    try:
+        code = replay.wait(timeout=60)
+        time.sleep(0.3)
+    finally:
+        _stop([replay])
+        recorder.close()
+    out = (tmp_path / "replay.log").read_text()
+    assert code == 0, out
+    for k in range(1, 9):
+        assert _stamps(recorder.states[k]) == [wire.seconds_to_nanoseconds(i * 0.1) for i in range(N_STEPS)]
+    period = np.diff(recorder.walls[1])
+    print(f"realtime replay: period mean {period.mean():.4f} s, min {period.min():.4f} s, max {period.max():.4f} s")
+    assert period.min() > 0.05 and period.mean() < 0.3, period  # paced, not free-running
+    assert recorded and f"replay: {N_STEPS} steps, 0 commands compared" in out, out

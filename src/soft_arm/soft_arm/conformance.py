@@ -18,10 +18,12 @@ Checks are named (``CHECKS``); each passes or fails with a reason. ``run_conform
 from __future__ import annotations
 
 import argparse
+import array
 import math
 import os
 import re
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -33,8 +35,18 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 
 from arm_interface import wire
+from arm_interface.config import load_arm
+from arm_interface.ros_wire import pack_command, qos_profile, stamp_ns, time_msg_from_ns
 
 #: a command line starting the simulator node with this interpreter
 DEFAULT_DRIVER = f"{shlex.quote(sys.executable)} -m cosserat_sim.ros.simulator_node"
@@ -85,6 +97,7 @@ class ConformanceReport:
     steps_seen: int = 0  #: states (of segment 1) received
     wall_time_s: float = 0.0
     driver_log: str = ""  #: tail of the driver's stderr
+    log_dir: str = ""  #: the driver's stdout/stderr files (kept when a check failed)
 
     @property
     def passed(self) -> bool:
@@ -127,9 +140,6 @@ class _Harness:
     """
 
     def __init__(self, context, arm, namespace: str, steps: int):
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-
         self.arm = arm
         self.ns = namespace
         self.steps = steps
@@ -138,7 +148,7 @@ class _Harness:
         self.nodes = {k: tuple(int(j) for j in arm.segment_nodes(k)) for k in self.segments}
         self.lock = threading.Lock()
         self.states: dict[int, list[_State]] = {k: [] for k in self.segments}
-        self.recorded: dict[str, list[int]] = {}  #: recorder: topic -> receive count (as a list of ns)
+        self.recorded: dict[str, list[int]] = {}  #: recorder: topic -> sizes (bytes) of what it received
         self.recorder_first_stamp: dict[int, int] = {}
         self.sent: dict[tuple[int, int], float] = {}  #: (step, segment) -> wall time the answer left
         self.clock: list[int] = []
@@ -167,12 +177,6 @@ class _Harness:
 
     # ---- setup ------------------------------------------------------------------------------
     def subscribe_controllers(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import JointState
-
-        from arm_interface.ros_wire import qos_profile
-
         for k, node in self.controllers.items():
             self.cmd_pubs[k] = node.create_publisher(JointState, wire.command_topic(k, self.ns),
                                                      qos_profile("command"))
@@ -183,12 +187,6 @@ class _Harness:
                                           qos_profile("diagnostics", 1000))
 
     def subscribe_recorder(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import JointState
-
-        from arm_interface.ros_wire import qos_profile
-
         for k in self.segments:
             for kind, topic in (("state", wire.state_topic(k, self.ns)), ("command", wire.command_topic(k, self.ns))):
                 self.recorder.create_subscription(JointState, topic,
@@ -205,11 +203,6 @@ class _Harness:
         with self.lock:
             self.recorded.setdefault(topic, []).append(len(raw))
             if kind == "state" and k not in self.recorder_first_stamp:
-                from rclpy.serialization import deserialize_message
-                from sensor_msgs.msg import JointState
-
-                from arm_interface.ros_wire import stamp_ns
-
                 self.recorder_first_stamp[k] = stamp_ns(deserialize_message(raw, JointState))
 
     def _on_clock(self, msg) -> None:
@@ -221,8 +214,6 @@ class _Harness:
             self.diagnostics.append((time.monotonic(), msg))
 
     def _on_state(self, k: int, msg) -> None:
-        from arm_interface.ros_wire import stamp_ns
-
         now = time.monotonic()
         stamp = stamp_ns(msg)
         with self.lock:
@@ -240,11 +231,7 @@ class _Harness:
         self._answer(k, stamp, step)
 
     def _answer(self, k: int, stamp: int, step: int) -> None:
-        from arm_interface.ros_wire import pack_command
-
         msg = pack_command(stamp / 1e9, self.nodes[k], np.zeros((len(self.nodes[k]), 6)))
-        from arm_interface.ros_wire import time_msg_from_ns
-
         time_msg_from_ns(stamp, msg.header.stamp)  # exactly the state's stamp, not via float seconds
         try:
             self.cmd_pubs[k].publish(msg)
@@ -255,12 +242,6 @@ class _Harness:
             self.sent.setdefault((step, k), time.monotonic())
 
     def _bad_command(self, k: int, stamp: int, kind: str):
-        import array
-
-        from sensor_msgs.msg import JointState
-
-        from arm_interface.ros_wire import time_msg_from_ns
-
         nodes = self.nodes[k]
         msg = JointState()
         msg.name = wire.actuation_names(nodes)
@@ -329,7 +310,8 @@ def _wait(pred, timeout: float, proc: subprocess.Popen | None = None, poll: floa
 def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: str = "hydrogel",
                     domain_id: int = 90, steps: int = 24, namespace: str = wire.DEFAULT_NAMESPACE,
                     command_timeout: float = 0.6, startup_timeout: float = 120.0,
-                    grace_s: float = 1.5, extra_env: dict[str, str] | None = None) -> ConformanceReport:
+                    grace_s: float = 1.5, extra_env: dict[str, str] | None = None,
+                    log_dir: str | Path | None = None) -> ConformanceReport:
     """Run the conformance suite against a driver command line.
 
     driver_cmd: the driver's command line (string, shell-split, or argv list); the suite appends
@@ -341,11 +323,9 @@ def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: st
     startup_timeout: how long the driver may take to advertise its state topics, s.
     grace_s: how long the suite waits after the driver advertises before subscribing, s (a driver
     that does not wait for its subscribers has lost its first states by then).
+    extra_env: added to the driver's environment. log_dir: where the driver's stdout/stderr go
+    (default: a new temporary directory, removed when every check passed).
     """
-    import rclpy
-
-    from arm_interface.config import load_arm
-
     if steps < 8:
         raise ValueError(f"steps must be >= 8, got {steps}")
     t_start = time.monotonic()
@@ -357,15 +337,17 @@ def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: st
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env.update(extra_env or {})
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # for this process's own participant
-    log_dir = Path(tempfile.mkdtemp(prefix="soft_arm_conformance_"))
+    own_log_dir = log_dir is None
+    log_dir = Path(tempfile.mkdtemp(prefix="soft_arm_conformance_")) if own_log_dir else Path(log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
     err_path = log_dir / "driver.stderr"
     with open(log_dir / "driver.stdout", "wb") as out, open(err_path, "wb") as err:
         proc = subprocess.Popen(driver_command(driver_cmd, arm, namespace, command_timeout, duration),
                                 env=env, stdout=out, stderr=err, start_new_session=True)
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id)
     harness = None
     try:
+        rclpy.init(context=context, domain_id=domain_id)
         harness = _Harness(context, desc, namespace, steps)
         _exercise(harness, proc, desc, namespace, steps, command_timeout, startup_timeout, grace_s, results)
     finally:
@@ -381,6 +363,10 @@ def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: st
         report.checks.append(CheckResult(name, ok, reason))
     report.steps_seen = len(harness.states[1]) if harness is not None else 0
     report.wall_time_s = time.monotonic() - t_start
+    if report.passed and own_log_dir:
+        shutil.rmtree(log_dir, ignore_errors=True)
+    else:
+        report.log_dir = str(log_dir)
     return report
 
 
@@ -439,13 +425,11 @@ def _exercise(h: _Harness, proc, desc, ns, steps, command_timeout, startup_timeo
     extra = 3
     silent_ok = nominal_ok and progress_wait(steps + extra, others)
     if silent_ok:  # diagnostics come at their own period: wait (stepping on) for the evidence
-        _wait(lambda: _reported_failed(h) and _rejections(h)[0] >= 3 * len(BAD_SEGMENTS), 5.0, proc)
+        _wait(lambda: _reported_failed(h) and _rejections(h)[0] >= 3 * len(BAD_SEGMENTS), 3.0, proc)
     _evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok, results)
 
 
 def _check_endpoints(h: _Harness, ns: str, results) -> None:
-    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-
     bad = []
     for k in h.segments:
         for info in h.observer.get_publishers_info_by_topic(wire.state_topic(k, ns)):
@@ -698,15 +682,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=24, help="nominal lockstep steps (default 24, >= 8)")
     p.add_argument("--namespace", default=wire.DEFAULT_NAMESPACE)
     p.add_argument("--command-timeout", type=float, default=0.6, help="bounded lockstep wait asked of the driver, s")
+    p.add_argument("--log-dir", default=None, help="keep the driver's stdout/stderr here (default: a temporary "
+                                                   "directory, removed when every check passed)")
     args = p.parse_args(argv)
     if args.domain_id is None:
         env = os.environ.get("ROS_DOMAIN_ID", "")
         args.domain_id = int(env) if env.isdigit() else 90 + os.getpid() % 10
     report = run_conformance(args.driver, arm=args.arm, domain_id=args.domain_id, steps=args.steps,
-                             namespace=args.namespace, command_timeout=args.command_timeout)
+                             namespace=args.namespace, command_timeout=args.command_timeout, log_dir=args.log_dir)
     print(report.table())
-    if not report.passed and report.driver_log:
-        print("\ndriver stderr (tail):\n" + report.driver_log[-1500:])
+    if not report.passed:
+        print(f"\ndriver output: {report.log_dir}/driver.std{{out,err}}; stderr tail:\n" + report.driver_log[-1500:])
     return 0 if report.passed else 1
 
 

@@ -50,6 +50,7 @@ from std_msgs.msg import String
 
 from arm_interface import wire
 from arm_interface.ros_wire import WireError, qos_profile, stamp_ns, time_msg_from_ns, unpack_command, unpack_state
+from reference_gen.ros import make_executor, spin_until
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 _CONTROLLER_NAME = re.compile(r"^(?:.*/)?segment_controller_([1-9][0-9]*)$")
@@ -394,12 +395,12 @@ class ReplayNode(Node):
 
 
 def spin(node: ReplayNode) -> int:
-    """Spin until the replay is over; give reliable writers a moment to deliver the last samples."""
-    executor = rclpy.executors.SingleThreadedExecutor()
-    executor.add_node(node)
-    executor.spin_until_future_complete(node.done)
-    executor.spin_until_future_complete(Future(), timeout_sec=0.3)
-    return int(node.done.result()) if node.done.done() else EXIT_RUN_FAILED
+    """Spin until the replay is over (or SIGINT); give reliable writers a moment to deliver the
+    last samples. Exit status of the run."""
+    executor = make_executor(node)
+    done = spin_until(executor, node.done)
+    spin_until(executor, None, timeout_s=0.3)
+    return int(node.done.result()) if done else EXIT_RUN_FAILED
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -60,7 +60,9 @@ from arm_interface import wire
 from arm_interface.ros_wire import WireError, pack_state, qos_profile, stamp_ns, time_msg, unpack_command
 from cosserat_sim.errors import SolverError
 from cosserat_sim.simulator import RodSimulator
-from reference_gen.ros import declare_run_parameters, run_scenario
+from segment_controller.law import SegmentController
+from segment_controller.ros import declare_gain_parameters
+from reference_gen.ros import declare_run_parameters, make_executor, run_scenario, spin_until
 
 MODES = ("lockstep", "realtime")
 _CONTROLLER_NAME = re.compile(r"^(?:.*/)?(?:segment_controller_([1-9][0-9]*)|segment_([1-9][0-9]*)_controller)$")
@@ -134,6 +136,13 @@ class SimulatorNode(Node):
             self.sim.set_environment_compensation(False)
         self.all_nodes = np.arange(arm.n_nodes + 1)
         self.offset = np.zeros((arm.n_nodes + 1, 6))
+        initial = str(self.declare_parameter("initial_condition", "reference").value)
+        gains = declare_gain_parameters(self)
+        if initial == "reference":
+            self._hold_reference(gains)
+        elif initial != "rest":
+            raise ValueError(f"parameter 'initial_condition' must be 'reference' or 'rest', got "
+                             f"{initial!r}")
         self.sim.set_area_scale(self.scenario.area_scale(0.0, self.all_nodes))
         self.sim.solve_static()
 
@@ -199,6 +208,20 @@ class SimulatorNode(Node):
             f"{self.scenario.name} on {arm.name} ({arm.actuation_model}), N = {arm.n_nodes}, "
             f"dt = {arm.dt} s, {self.n_steps} steps, {self.mode}; waiting for "
             f"{sorted(self.wait_controllers.values()) + self.wait_observers}")
+
+    def _hold_reference(self, gains) -> None:
+        """Initial condition of the in-process loop (soft_arm.experiment.ClosedLoop): the arm at
+        rest, held at the reference of t_0 by each segment's law in implicit form (a static
+        solve cannot go over the wire; the first sampled step replaces it)."""
+        strain_gain = np.zeros_like(self.offset)
+        rate_gain = np.zeros_like(self.offset)
+        for k in self.segments:
+            rows = self.rows[k]
+            ref = self.scenario.reference(0.0, rows)
+            holder = SegmentController(self.arm.segment(k), gains, "implicit")
+            holder.reset(ref)
+            self.offset[rows], strain_gain[rows], rate_gain[rows] = holder.affine_law(ref)
+        self.sim.set_actuation(self.offset, strain_gain, rate_gain)
 
     # ---- start-up: wait until every expected subscriber is matched ------------------------
     @staticmethod
@@ -585,16 +608,11 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as exc:  # bad parameters / arm / scenario
             print(f"simulator: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
             return EXIT_STARTUP_FAILED
-        from rclpy.experimental import EventsExecutor
-
-        executor = EventsExecutor()
-        executor.add_node(node)
-        executor.spin_until_future_complete(node.done)
-        if node.done.done():
+        executor = make_executor(node)
+        if spin_until(executor, node.done):
             code = int(node.done.result())
             # let reliable writers deliver the last samples before the process goes away
-            linger = Future()
-            executor.spin_until_future_complete(linger, timeout_sec=0.5)
+            spin_until(executor, None, timeout_s=0.5)
         else:
             code = EXIT_INTERRUPTED  # SIGINT: rclpy shut the context down
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):

@@ -81,3 +81,47 @@ def ros_parameter_args(p: RunParameters) -> list[str]:
             text = str(int(value))
         out += ["-p", f"{name}:={text}"]
     return out
+
+
+EXECUTORS = ("events", "single")
+
+
+def make_executor(node):
+    """The executor named by the node's ``executor`` parameter (declared here): ``events``
+    (rclpy.experimental.EventsExecutor, about 2x the default executor's lockstep throughput,
+    DESIGN.md section 7; the default) or ``single`` (SingleThreadedExecutor)."""
+    kind = str(node.declare_parameter("executor", "events").value)
+    if kind not in EXECUTORS:
+        raise ValueError(f"parameter 'executor' must be one of {EXECUTORS}, got {kind!r}")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+    else:
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    return executor
+
+
+def spin_until(executor, future=None, timeout_s: float | None = None, slice_s: float = 0.25) -> bool:
+    """Run callbacks until ``future`` is done (None: until shutdown), ``timeout_s`` passes or the
+    context shuts down (SIGINT/SIGTERM). Returns whether the future is done.
+
+    Always spins in bounded slices: on this install (rclpy 7.1.5) EventsExecutor.spin() and
+    spin_until_future_complete() without a timeout busy-wait and never run a callback.
+    """
+    import time
+
+    import rclpy
+    from rclpy.task import Future
+
+    target = future if future is not None else Future()
+    end = None if timeout_s is None else time.monotonic() + timeout_s
+    while rclpy.ok() and not target.done():
+        step = slice_s if end is None else min(slice_s, end - time.monotonic())
+        if step <= 0.0:
+            break
+        executor.spin_until_future_complete(target, timeout_sec=step)
+    return target.done()

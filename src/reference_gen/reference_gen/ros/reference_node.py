@@ -23,7 +23,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from arm_interface import wire
 from arm_interface.ros_wire import pack_reference, qos_profile
-from reference_gen.ros import declare_run_parameters, run_scenario
+from reference_gen.ros import declare_run_parameters, make_executor, run_scenario, spin_until
 
 
 class ReferenceNode(Node):
@@ -81,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     try:
         node = ReferenceNode()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
+        spin_until(make_executor(node))
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     except Exception as exc:  # a bad parameter: say so and exit non-zero
         print(f"reference: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)

@@ -15,8 +15,6 @@ Run: ``python -m segment_controller.ros.controller_node --ros-args -p segment:=3
 from __future__ import annotations
 
 import sys
-from dataclasses import fields
-
 import numpy as np
 import rclpy
 from rclpy.node import Node
@@ -35,9 +33,10 @@ from arm_interface.ros_wire import (
     unpack_reference,
     unpack_state,
 )
-from reference_gen.ros import declare_run_parameters, run_scenario
+from reference_gen.ros import declare_run_parameters, make_executor, run_scenario, spin_until
 from reference_gen.scenarios import SegmentReference
-from segment_controller.law import ControlGains, SegmentController
+from segment_controller.law import SegmentController
+from segment_controller.ros import declare_gain_parameters
 
 #: a stamp and a reference sample time match within this (ns): stamps are round(t * 1e9)
 STAMP_TOLERANCE_NS = 1000
@@ -76,9 +75,10 @@ class SegmentControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("segment_controller")
         self.segment_index = int(self.declare_parameter("segment", 0).value)
-        defaults = ControlGains()
-        gains = {f.name: float(self.declare_parameter(f.name, float(getattr(defaults, f.name))).value)
-                 for f in fields(ControlGains)}
+        gains = declare_gain_parameters(self)
+        timing = str(self.declare_parameter("timing", "sampled").value)
+        if timing != "sampled":
+            raise ValueError(f"parameter 'timing' must be 'sampled' over the wire, got {timing!r}")
         reference_rate = str(self.declare_parameter("reference_rate", "bdf").value)
         self.params = declare_run_parameters(self)
         arm = run_scenario(self.params).arm
@@ -86,8 +86,7 @@ class SegmentControllerNode(Node):
             raise ValueError(f"parameter 'segment' must be in 1..{arm.n_segments}, got "
                              f"{self.segment_index}")
         # the only part of the arm this controller is given: its own sections
-        self.controller = SegmentController(arm.segment(self.segment_index),
-                                            ControlGains.from_mapping(gains), "sampled",
+        self.controller = SegmentController(arm.segment(self.segment_index), gains, "sampled",
                                             reference_rate)
         del arm
         self.nodes = tuple(self.controller.nodes)
@@ -102,7 +101,7 @@ class SegmentControllerNode(Node):
                                  qos_profile("reference"))
         self.state_subscription = None
         self.reference_received = Future()
-        self.get_logger().info(f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, gains {gains}")
+        self.get_logger().info(f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}")
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
@@ -152,6 +151,8 @@ class SegmentControllerNode(Node):
                 throttle_duration_sec=1.0)
             return
         try:
+            if self.last_stamp_ns is None:
+                self.controller.reset(now)  # history at rest on t_0, as the in-process loop
             actuation = self.controller.command(strain, rate, now, nxt)
         except ValueError as exc:
             self.get_logger().error(f"law failed at t = {t:.6f} s: {exc}")
@@ -170,14 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     try:
         node = SegmentControllerNode()
-        from rclpy.experimental import EventsExecutor
-
-        executor = EventsExecutor()
-        executor.add_node(node)
-        executor.spin_until_future_complete(node.reference_received)
-        if node.reference_received.done():
+        executor = make_executor(node)
+        if spin_until(executor, node.reference_received):
             node.subscribe_state()
-            executor.spin()
+            spin_until(executor)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     except Exception as exc:  # bad parameters or arm: a clear message and a non-zero exit

@@ -1,0 +1,420 @@
+"""`soft-arm launch SCENARIO`: the distributed system, one process per node, over DDS.
+
+Starts the bag recorder, the reference node, one segment controller per segment and the
+simulator (or ``--driver EXE``, any executable that speaks the wire contract) as separate
+processes ``sys.executable -m <module> --ros-args -p ... -r __node:=... -r __ns:=...``, each with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the run's ``ROS_DOMAIN_ID``. The simulator waits
+until every controller and the recorder are matched before step 0, and prints progress lines
+(``progress <done>/<total> <rate> steps/s ...``) that the launcher shows. At the end (the
+simulator exits) or on Ctrl-C every process is stopped by PID: SIGINT, then SIGTERM, then SIGKILL
+after a timeout each. Then ``soft_arm.report.write_report(bag, out)`` writes metrics.json and the
+figures from the bag alone.
+
+Output directory layout (``--out DIR``): ``DIR/bag`` (rosbag2 MCAP), ``DIR/metrics.json`` and
+figures (the report), ``DIR/logs/<node>.log`` (each process's stdout and stderr).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+MODES = ("lockstep", "realtime")
+SCENARIOS = ("bending", "torsion", "shear", "extension")
+PACKAGES = ("arm_interface", "cosserat_sim", "segment_controller", "reference_gen", "soft_arm")
+_PROGRESS = re.compile(r"^progress (\d+)/(\d+) ([0-9.eE+-]+) steps/s")
+
+SIMULATOR_MODULE = "cosserat_sim.ros.simulator_node"
+CONTROLLER_MODULE = "segment_controller.ros.controller_node"
+REFERENCE_MODULE = "reference_gen.ros.reference_node"
+RECORDER_MODULE = "cosserat_sim.ros.recorder_node"
+
+
+@dataclass
+class LaunchSettings:
+    """One distributed run. Times in s; 0 / None mean "the preset's / the scenario's"."""
+
+    scenario: str = "bending"
+    arm: str = "hydrogel"
+    actuation: str = ""
+    timing: str = "sampled"
+    mode: str = "lockstep"
+    duration: float = 0.0
+    n_nodes: int = 0
+    dt: float = 0.0
+    amplitude_scale: float = 0.0
+    gains_preset: str = ""  #: segment_controller.law.GAIN_PRESETS name; "" = DEFAULT_GAINS
+    gains: dict[str, float] = field(default_factory=dict)  #: p1 v1 p2 v2 km1 km2 i1 i2 overrides
+    out: Path = Path("out/launch")
+    domain_id: int | None = None
+    driver: str | None = None  #: command line of a driver replacing the simulator
+    namespace: str = "/arm"
+    command_timeout_s: float = 2.0
+    startup_timeout_s: float = 120.0
+    record: bool = True
+    report: bool = True
+    figures: bool = True
+    quiet: bool = False
+    reference_horizon_s: float = 0.0  #: reference published this far ahead; 0 = the whole run
+    executor: str = "events"  #: executor of the simulator, controllers, reference: events | single
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen
+    log: Path
+
+
+@dataclass
+class LaunchResult:
+    """What a run left behind."""
+
+    exit_code: int  #: the launcher's exit status (0: the simulator finished and the report exists)
+    simulator_code: int | None
+    bag: Path | None
+    report_dir: Path | None
+    metrics: dict | None
+    steps_done: int
+    steps_total: int
+    steps_per_s: float | None
+    wall_time_s: float
+    logs: Path
+
+
+def _source_path() -> str:
+    """PYTHONPATH entries that make the children import the same packages as this process."""
+    paths: list[str] = []
+    for name in PACKAGES:
+        spec = importlib.util.find_spec(name)
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        parent = str(Path(list(spec.submodule_search_locations)[0]).resolve().parent)
+        if parent not in paths:
+            paths.append(parent)
+    old = os.environ.get("PYTHONPATH", "")
+    return os.pathsep.join(paths + ([old] if old else []))
+
+
+def _arg(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_arg(v) for v in value) + "]"
+    return "'" + str(value).replace("'", "") + "'"
+
+
+def _ros_args(node: str, namespace: str, params: dict) -> list[str]:
+    out = ["--ros-args", "-r", f"__node:={node}", "-r", f"__ns:={namespace}"]
+    for key, value in params.items():
+        out += ["-p", f"{key}:={_arg(value)}"]
+    return out
+
+
+def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None) -> list[tuple[str, list[str]]]:
+    """(name, argv) of every process of the run, in start order (the simulator or driver last)."""
+    py = sys.executable
+    shared = {"executor": s.executor, "arm": s.arm, "scenario": s.scenario, "actuation": s.actuation,
+              "n_nodes": int(s.n_nodes), "dt": float(s.dt),
+              "amplitude_scale": float(s.amplitude_scale), "namespace": s.namespace}
+    ns = s.namespace or "/"
+    from segment_controller.law import DEFAULT_GAINS
+
+    gains = {"gains": s.gains_preset or DEFAULT_GAINS, **{g: float(v) for g, v in s.gains.items()}}
+    cmds: list[tuple[str, list[str]]] = []
+    if bag_dir is not None:
+        cmds.append(("recorder", [py, "-m", RECORDER_MODULE] + _ros_args(
+            "recorder", ns, {"output": str(bag_dir), "namespace": s.namespace,
+                             "arm.n_segments": int(n_segments), "use_sim_time": True})))
+    cmds.append(("reference", [py, "-m", REFERENCE_MODULE] + _ros_args(
+        "reference", ns, {**shared, "duration": float(s.duration),
+                          "horizon_s": float(s.reference_horizon_s),
+                          "use_sim_time": True})))
+    for k in range(1, n_segments + 1):
+        name = f"segment_controller_{k}"
+        cmds.append((name, [py, "-m", CONTROLLER_MODULE] + _ros_args(
+            name, ns, {**shared, "segment": k, **gains, "use_sim_time": True})))
+    wait = [f"segment_controller_{k}" for k in range(1, n_segments + 1)]
+    if bag_dir is not None:
+        wait.append("recorder")
+    sim_params = {**shared, "mode": s.mode, "timing": s.timing, "duration": float(s.duration),
+                  "command_timeout_s": float(s.command_timeout_s),
+                  "startup_timeout_s": float(s.startup_timeout_s),
+                  "wait_for_subscribers": wait, **gains}
+    driver = [py, "-m", SIMULATOR_MODULE] if s.driver is None else shlex.split(s.driver)
+    cmds.append(("simulator", driver + _ros_args("simulator", ns, sim_params)))
+    return cmds
+
+
+class Launch:
+    """The processes of one run; ``run()`` starts, monitors and stops them."""
+
+    def __init__(self, settings: LaunchSettings):
+        self.s = settings
+        self.children: list[Child] = []
+        self.progress = (0, 0, None)  # done, total, steps/s
+        self.lock = threading.Lock()
+        self.interrupted = False
+        self._last_print = 0.0
+
+    def _env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        if self.s.domain_id is not None:
+            env["ROS_DOMAIN_ID"] = str(int(self.s.domain_id))
+        env["PYTHONPATH"] = _source_path()
+        env["PYTHONUNBUFFERED"] = "1"
+        return env
+
+    def _say(self, text: str) -> None:
+        if not self.s.quiet:
+            print(f"[soft-arm launch] {text}", flush=True)
+
+    def _start(self, name: str, argv: list[str], env: dict[str, str], logs: Path) -> Child:
+        log = logs / f"{name}.log"
+        with open(log, "wb") as fh:
+            fh.write(("$ " + shlex.join(argv) + "\n").encode())
+        if name == "simulator":
+            proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
+            threading.Thread(target=self._pump, args=(proc, log), daemon=True).start()
+        else:
+            with open(log, "ab") as fh:
+                # own session: Ctrl-C reaches the launcher only, which stops the children in order
+                proc = subprocess.Popen(argv, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                        start_new_session=True)
+        child = Child(name, argv, proc, log)
+        self.children.append(child)
+        return child
+
+    def _pump(self, proc: subprocess.Popen, log: Path) -> None:
+        """Copy the simulator's output to its log and pick out the progress lines."""
+        with open(log, "ab") as fh:
+            for raw in iter(proc.stdout.readline, b""):
+                fh.write(raw)
+                fh.flush()
+                line = raw.decode(errors="replace").strip()
+                m = _PROGRESS.match(line)
+                if m:
+                    with self.lock:
+                        self.progress = (int(m.group(1)), int(m.group(2)), float(m.group(3)))
+                    self._show_progress()
+                elif line.startswith(("started", "finished", "error")):
+                    self._say(f"simulator: {line}")
+
+    def _show_progress(self) -> None:
+        done, total, rate = self.progress
+        now = time.monotonic()
+        if self.s.quiet or (now - self._last_print < 0.5 and done < total):
+            return
+        self._last_print = now
+        pct = 100.0 * done / total if total else 0.0
+        print(f"[soft-arm launch] step {done}/{total} ({pct:.0f} %), {rate:.1f} steps/s", flush=True)
+
+    def stop(self, children: Sequence[Child], grace_s: float = 5.0) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL (each after ``grace_s``), by PID."""
+        for sig, wait in ((signal.SIGINT, grace_s), (signal.SIGTERM, grace_s), (signal.SIGKILL, 5.0)):
+            alive = [c for c in children if c.proc.poll() is None]
+            if not alive:
+                return
+            for c in alive:
+                try:
+                    os.kill(c.proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+            end = time.monotonic() + wait
+            for c in alive:
+                try:
+                    c.proc.wait(timeout=max(0.0, end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+            if sig != signal.SIGINT:
+                left = [c.name for c in alive if c.proc.poll() is None]
+                self._say(f"sent {signal.Signals(sig).name} to {[c.name for c in alive]}"
+                          + (f"; still alive: {left}" if left else ""))
+
+    def run(self) -> LaunchResult:
+        s = self.s
+        if s.scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {s.scenario!r}; expected one of {SCENARIOS}")
+        if s.mode not in MODES:
+            raise ValueError(f"unknown mode {s.mode!r}; expected one of {MODES}")
+        if s.timing != "sampled":
+            raise ValueError("a distributed run uses sampled timing (implicit timing puts the law "
+                             "inside the solver: run it in-process with `soft-arm run`)")
+        from arm_interface.config import load_arm
+
+        arm = load_arm(s.arm)  # validates the preset before anything starts
+        out = Path(s.out)
+        out.mkdir(parents=True, exist_ok=True)
+        logs = out / "logs"
+        logs.mkdir(exist_ok=True)
+        bag = out / "bag" if s.record else None
+        if bag is not None and bag.exists():
+            raise FileExistsError(f"{bag} exists: choose another --out or remove it")
+        env = self._env()
+        t0 = time.monotonic()
+        sim = None
+        code = None
+        previous = signal.getsignal(signal.SIGINT)
+
+        def on_sigint(signum, frame):
+            self.interrupted = True
+
+        signal.signal(signal.SIGINT, on_sigint)
+        try:
+            self._say(f"{s.scenario} on {s.arm} ({s.mode}), ROS_DOMAIN_ID="
+                      f"{env.get('ROS_DOMAIN_ID', '0')}, logs in {logs}")
+            for name, argv in node_commands(s, arm.n_segments, bag):
+                child = self._start(name, argv, env, logs)
+                if name == "simulator":
+                    sim = child
+            while not self.interrupted:
+                code = sim.proc.poll()
+                if code is not None:
+                    break
+                for c in self.children:
+                    if c is not sim and c.proc.poll() is not None and not getattr(c, "reported", False):
+                        c.reported = True  # type: ignore[attr-defined]
+                        self._say(f"{c.name} exited early with code {c.proc.returncode} "
+                                  f"(log: {c.log})")
+                time.sleep(0.05)
+            if self.interrupted:
+                self._say("interrupted: stopping every process")
+            else:
+                # the recorder's readers may still hold the last samples: give it a moment
+                time.sleep(0.5)
+        finally:
+            order = ([sim] if sim is not None else []) + \
+                [c for c in self.children if c.name not in ("simulator", "recorder")] + \
+                [c for c in self.children if c.name == "recorder"]
+            self.stop([c for c in order if c is not None])
+            signal.signal(signal.SIGINT, previous)
+        wall = time.monotonic() - t0
+        done, total, rate = self.progress
+        sim_code = sim.proc.returncode if sim is not None else None
+        exit_code = 130 if self.interrupted else (sim_code if sim_code else 0)
+        if sim_code not in (0, None) and not self.interrupted:
+            self._say(f"simulator exited with code {sim_code}; its log: {sim.log}")
+            self._say("".join(_tail(sim.log)))
+        metrics = None
+        report_dir = None
+        if bag is not None and (bag / "metadata.yaml").exists():
+            self._say(f"bag: {bag}")
+            if s.report:
+                # soft_arm.report is its own module (another engineer's): fail loudly if missing
+                from soft_arm.report import write_report
+
+                try:
+                    metrics = write_report(bag, out, s.namespace, figures=s.figures)
+                    report_dir = out
+                    self._say(f"report: {out / 'metrics.json'}")
+                    self._say("NRMSE %: " + ", ".join(
+                        f"{c} {v:.2f}" for c, v in metrics.get("nrmse_percent", {}).items()))
+                except Exception as exc:  # noqa: BLE001 - the bag is still there; say why
+                    self._say(f"report failed: {type(exc).__name__}: {exc}")
+                    exit_code = exit_code or 3
+        elif bag is not None:
+            self._say(f"no bag was written at {bag} (recorder log: {logs / 'recorder.log'})")
+            exit_code = exit_code or 3
+        return LaunchResult(exit_code, sim_code, bag, report_dir, metrics, done, total, rate, wall,
+                            logs)
+
+
+def _tail(path: Path, n: int = 15) -> list[str]:
+    try:
+        return path.read_text(errors="replace").splitlines(keepends=True)[-n:]
+    except OSError:
+        return []
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="soft-arm launch", description=__doc__.split("\n\n")[0])
+    p.add_argument("scenario", choices=SCENARIOS)
+    p.add_argument("--arm", default="hydrogel", help="preset name or arm YAML (default hydrogel)")
+    p.add_argument("--actuation", default="", choices=("", "active_stress", "distributed_load"),
+                   help="actuation model (default: the preset's)")
+    p.add_argument("--timing", default="sampled", choices=("sampled",),
+                   help="control timing: a distributed run is sampled")
+    p.add_argument("--mode", default="lockstep", choices=MODES)
+    p.add_argument("--duration", type=float, default=0.0, help="s of sim time (default: the scenario's)")
+    p.add_argument("--N", dest="n_nodes", type=int, default=0, help="spatial nodes (default: preset)")
+    p.add_argument("--dt", type=float, default=0.0, help="time step, s (default: preset)")
+    p.add_argument("--amplitude-scale", type=float, default=0.0)
+    p.add_argument("--gains", default="", help="gain preset of segment_controller.law."
+                   "GAIN_PRESETS (default: its DEFAULT_GAINS, as `soft-arm run`)")
+    p.add_argument("--p", type=float, default=None, help="feedback gain p1 = p2")
+    p.add_argument("--v", type=float, default=None, help="feedback gain v1 = v2")
+    p.add_argument("--out", type=Path, default=Path("out/launch"), help="output directory")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID of every process (default: the environment's)")
+    p.add_argument("--driver", default=None,
+                   help="command line of a driver to run instead of the simulator")
+    p.add_argument("--namespace", default="/arm")
+    p.add_argument("--command-timeout", type=float, default=2.0,
+                   help="lockstep: wall seconds to wait for a segment's command")
+    p.add_argument("--startup-timeout", type=float, default=120.0)
+    p.add_argument("--no-record", action="store_true", help="run without the bag recorder")
+    p.add_argument("--no-report", action="store_true")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--reference-horizon", type=float, default=0.0,
+                   help="s of reference per trajectory message, renewed at half horizon "
+                        "(default 0: the whole run at once)")
+    p.add_argument("--executor", default="events", choices=("events", "single"),
+                   help="rclpy executor of the nodes (default events)")
+    return p
+
+
+def settings_from_args(args: argparse.Namespace) -> LaunchSettings:
+    gains: dict[str, float] = {}
+    if args.p is not None:
+        gains.update(p1=args.p, p2=args.p)
+    if args.v is not None:
+        gains.update(v1=args.v, v2=args.v)
+    return LaunchSettings(
+        scenario=args.scenario, arm=args.arm, actuation=args.actuation, timing=args.timing,
+        mode=args.mode, duration=args.duration, n_nodes=args.n_nodes, dt=args.dt,
+        amplitude_scale=args.amplitude_scale, gains_preset=args.gains, gains=gains, out=args.out,
+        domain_id=args.domain_id, driver=args.driver, namespace=args.namespace,
+        command_timeout_s=args.command_timeout, startup_timeout_s=args.startup_timeout,
+        record=not args.no_record, report=not (args.no_report or args.no_record),
+        figures=not args.no_figures, quiet=args.quiet, executor=args.executor,
+        reference_horizon_s=args.reference_horizon)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    settings = settings_from_args(args)
+    try:
+        result = Launch(settings).run()
+    except (ValueError, FileExistsError) as exc:
+        print(f"soft-arm launch: {exc}", file=sys.stderr)
+        return 2
+    if result.steps_per_s is not None:
+        print(f"[soft-arm launch] {result.steps_done}/{result.steps_total} steps, "
+              f"{result.steps_per_s:.1f} steps/s, {result.wall_time_s:.1f} s wall")
+    if result.bag is not None:
+        print(f"[soft-arm launch] bag: {result.bag}")
+    if result.report_dir is not None:
+        print(f"[soft-arm launch] report: {result.report_dir / 'metrics.json'}")
+    return result.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

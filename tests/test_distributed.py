@@ -1,0 +1,235 @@
+"""The distributed system over real DDS between real processes (DESIGN.md sections 1, 6).
+
+One lockstep run of the whole system through the launcher (`soft-arm launch`: recorder,
+reference node, eight segment-controller processes, simulator), observed from this process:
+
+- it finishes, writes a bag (read back with `rosbags`, independent of ROS) and a report, and the
+  arm tracks the bending reference;
+- the ROS graph during the run: every controller process subscribes to its own segment's state
+  and reference only (and /clock), and publishes its own command only;
+- the distributed lockstep run reproduces the in-process sampled loop
+  (soft_arm.experiment.run, the same physics and control code) to 1e-9 in every strain.
+
+Plus a short real-time run and a bad parameter failing loudly.
+"""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("rosbags")
+
+from rosbags.highlevel import AnyReader  # noqa: E402
+
+from arm_interface import wire  # noqa: E402
+
+PYTHON = sys.executable
+SCENARIO = "bending"
+DURATION_S = 10.0  # hydrogel: dt = 0.1 s, 100 lockstep steps
+N_SEGMENTS = 8
+
+
+def _env(domain_id: int) -> dict[str, str]:
+    src = Path(__file__).resolve().parents[1] / "src"
+    paths = [str(src / p) for p in ("arm_interface", "cosserat_sim", "segment_controller",
+                                    "reference_gen", "soft_arm")]
+    old = os.environ.get("PYTHONPATH", "")
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                PYTHONPATH=os.pathsep.join(paths + ([old] if old else [])))
+
+
+class GraphProbe:
+    """Polls the ROS graph from this process while the run goes on: per controller node, the
+    union of the topics it subscribed to and published."""
+
+    def __init__(self, domain_id: int):
+        import rclpy
+        from rclpy.node import Node
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node("graph_probe", context=self.context)
+        self.subscriptions: dict[str, set[str]] = {}
+        self.publications: dict[str, set[str]] = {}
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._poll, daemon=True)
+        self.thread.start()
+
+    def _poll(self) -> None:
+        while not self._stop.is_set():
+            try:
+                for name, ns in self.node.get_node_names_and_namespaces():
+                    if not re.fullmatch(r"segment_controller_\d+", name):
+                        continue
+                    subs = self.node.get_subscriber_names_and_types_by_node(name, ns)
+                    pubs = self.node.get_publisher_names_and_types_by_node(name, ns)
+                    self.subscriptions.setdefault(f"{ns}/{name}", set()).update(t for t, _ in subs)
+                    self.publications.setdefault(f"{ns}/{name}", set()).update(t for t, _ in pubs)
+            except Exception:  # a node vanishing between the two calls
+                pass
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=2.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+def read_bag(bag: Path):
+    """(states {(segment, stamp_ns): (n, 6) strains}, diagnostics [DiagnosticArray]) via rosbags."""
+    states: dict[tuple[int, int], np.ndarray] = {}
+    diagnostics = []
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            parsed = wire.parse_segment_topic(conn.topic)
+            if parsed is not None and parsed[2] == "state":
+                msg = reader.deserialize(raw, conn.msgtype)
+                names = list(msg.name)
+                nodes = sorted({int(n.split("/")[0]) for n in names})
+                assert names == wire.strain_names(nodes)
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                states[(parsed[1], stamp)] = np.asarray(msg.position, dtype=float).reshape(-1, 6)
+            elif conn.topic == wire.DIAGNOSTICS_TOPIC:
+                diagnostics.append(reader.deserialize(raw, conn.msgtype))
+    return states, diagnostics
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    domain_id = int(os.environ["ROS_DOMAIN_ID"])  # conftest: this session's own id
+    out = tmp_path_factory.mktemp("launch") / "run"
+    probe = GraphProbe(domain_id)
+    try:
+        proc = subprocess.run(
+            [PYTHON, "-m", "soft_arm.launcher", SCENARIO, "--duration", str(DURATION_S),
+             "--out", str(out), "--domain-id", str(domain_id), "--no-figures"],
+            env=_env(domain_id), capture_output=True, text=True, timeout=240)
+    finally:
+        probe.close()
+    return proc, out, probe
+
+
+def test_launch_finishes_records_and_tracks(lockstep_run):
+    proc, out, _ = lockstep_run
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert (out / "bag" / "metadata.yaml").exists()
+    assert (out / "metrics.json").exists()
+    assert "bag: " in proc.stdout and "report: " in proc.stdout
+
+    states, _ = read_bag(out / "bag")
+    n_steps = int(round(DURATION_S / 0.1))
+    stamps = [wire.seconds_to_nanoseconds(i * 0.1) for i in range(n_steps + 1)]
+    for k in range(1, N_SEGMENTS + 1):
+        missing = [s for s in stamps if (k, s) not in states]
+        assert not missing, f"segment {k}: no recorded state at {missing[:5]} ns"
+
+    from arm_interface.config import load_arm
+    from reference_gen.scenarios import get_scenario
+
+    scenario = get_scenario(SCENARIO, load_arm("hydrogel"))
+    arm = scenario.arm
+    amplitude = 0.0
+    final_error = 0.0
+    for k in range(1, N_SEGMENTS + 1):
+        nodes = arm.segment_nodes(k)
+        ref = scenario.reference(n_steps * arm.dt, nodes).strain
+        final_error = max(final_error, np.abs(states[(k, stamps[-1])] - ref)[:, 3:5].max())
+        amplitude = max(amplitude, np.abs(ref[:, 3:5]).max())
+    # the unactuated arm stays straight: its error would be the whole amplitude (~20 1/m)
+    assert amplitude > 10.0
+    assert final_error < 0.01 * amplitude, (final_error, amplitude)
+
+
+def test_controllers_subscribe_only_their_own_topics(lockstep_run):
+    proc, _, probe = lockstep_run
+    assert proc.returncode == 0
+    ns = wire.DEFAULT_NAMESPACE
+    seen = {name.rsplit("_", 1)[-1]: name for name in probe.subscriptions}
+    assert sorted(int(k) for k in seen) == list(range(1, N_SEGMENTS + 1)), probe.subscriptions
+    for k in range(1, N_SEGMENTS + 1):
+        name = seen[str(k)]
+        subs = probe.subscriptions[name]
+        own = {wire.state_topic(k, ns), wire.reference_topic(k, ns)}
+        assert own <= subs, f"{name} subscribes {sorted(subs)}"
+        foreign = {t for t in subs if t.startswith(ns + "/")} - own
+        assert not foreign, f"{name} also subscribes {sorted(foreign)}"
+        assert subs - own <= {wire.CLOCK_TOPIC, "/parameter_events"}, sorted(subs)
+        arm_pubs = {t for t in probe.publications[name] if t.startswith(ns + "/")}
+        assert arm_pubs == {wire.command_topic(k, ns)}, sorted(arm_pubs)
+
+
+def test_distributed_lockstep_equals_in_process(lockstep_run):
+    proc, out, _ = lockstep_run
+    assert proc.returncode == 0
+    from soft_arm.experiment import RunSettings, run
+
+    result = run(RunSettings(scenario=SCENARIO, arm="hydrogel", timing="sampled",
+                             duration=DURATION_S))
+    states, _ = read_bag(out / "bag")
+    per = result.arm.nodes_per_segment
+    worst = 0.0
+    for i, t in enumerate(result.time):
+        stamp = wire.seconds_to_nanoseconds(t)
+        for k in range(1, N_SEGMENTS + 1):
+            rows = slice((k - 1) * per + 1, k * per + 1)
+            worst = max(worst, float(np.abs(states[(k, stamp)] - result.strain[i, rows]).max()))
+    assert worst <= 1e-9, f"max |distributed - in-process| = {worst:.3e}"
+    # and the run moved: the comparison is not between two resting arms
+    assert np.abs(result.strain[-1, 1:, 3:5] - result.strain[0, 1:, 3:5]).max() > 1.0
+
+
+def test_final_diagnostics_report_a_clean_run(lockstep_run):
+    proc, out, _ = lockstep_run
+    assert proc.returncode == 0
+    _, diagnostics = read_bag(out / "bag")
+    assert diagnostics, "no /diagnostics recorded"
+    last = diagnostics[-1]
+    main = [st for st in last.status if st.name == "soft_arm/simulator"][0]
+    values = {kv.key: kv.value for kv in main.values}
+    assert main.message.startswith("finished"), main.message
+    assert int(values["step"]) == int(round(DURATION_S / 0.1))
+    assert values["segments_heard"] == ",".join(str(k) for k in range(1, N_SEGMENTS + 1))
+    assert values["failed_segments"] == ""
+    assert int(values["rejected_commands"]) == 0
+    assert int(values["command_timeouts"]) == 0
+    assert int(values["max_iterations"]) >= 1
+    segment_names = {st.name for st in last.status} - {"soft_arm/simulator"}
+    assert segment_names == {f"soft_arm/simulator/segment_{k}" for k in range(1, N_SEGMENTS + 1)}
+
+
+def test_realtime_mode_is_paced_and_records_every_step(tmp_path, ros_domain_id):
+    out = tmp_path / "rt"
+    duration = 1.0
+    proc = subprocess.run(
+        [PYTHON, "-m", "soft_arm.launcher", SCENARIO, "--mode", "realtime", "--duration",
+         str(duration), "--out", str(out), "--domain-id", str(ros_domain_id), "--no-report"],
+        env=_env(ros_domain_id), capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    m = re.search(r"finished: (\d+) steps in ([0-9.]+) s", proc.stdout)
+    assert m, proc.stdout[-2000:]
+    assert int(m.group(1)) == 10
+    # paced to the wall clock: 10 steps of dt = 0.1 s cannot finish in much less than 1 s
+    assert float(m.group(2)) >= 0.9 * duration
+    states, _ = read_bag(out / "bag")
+    for k in range(1, N_SEGMENTS + 1):
+        got = sorted(s for (j, s) in states if j == k)
+        assert got == [wire.seconds_to_nanoseconds(i * 0.1) for i in range(11)], (k, got)
+
+
+def test_bad_scenario_fails_loudly(ros_domain_id):
+    proc = subprocess.run(
+        [PYTHON, "-m", "cosserat_sim.ros.simulator_node", "--ros-args", "-p", "scenario:=nope"],
+        env=_env(ros_domain_id), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "unknown scenario 'nope'" in proc.stderr
