@@ -39,7 +39,6 @@ Progress goes to stdout, one line per ``progress_period_s``:
 from __future__ import annotations
 
 import json
-import math
 import re
 import sys
 import time as wallclock
