@@ -51,7 +51,9 @@ def snapshots(time, positions, arm: ArmDescription, path: Path) -> Path:
     T = len(time)
     picks = [max(1, int(round(f * (T - 1)))) for f in (0.25, 0.5, 0.75, 1.0)]
     fig = plt.figure(figsize=(14, 4))
-    lim = 1.05 * np.abs(positions).max()
+    shown = positions[picks] * 1e3
+    lo, hi = np.nanmin(shown, axis=(0, 1)), np.nanmax(shown, axis=(0, 1))
+    centre, half = 0.5 * (lo + hi), 0.55 * float(np.max(hi - lo))  # one scale on every axis
     boundaries = np.arange(0, arm.n_nodes + 1, arm.nodes_per_segment)
     for i, k in enumerate(picks):
         ax = fig.add_subplot(1, 4, i + 1, projection="3d")
@@ -59,9 +61,10 @@ def snapshots(time, positions, arm: ArmDescription, path: Path) -> Path:
         ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color="tab:blue", lw=2)
         ax.scatter(p[boundaries, 0], p[boundaries, 1], p[boundaries, 2], color="tab:red", s=12)
         ax.set_title(f"t = {time[k]:.1f} s")
-        ax.set_xlim(-lim * 1e3, lim * 1e3)
-        ax.set_ylim(-lim * 1e3, lim * 1e3)
-        ax.set_zlim(-lim * 1e3, lim * 1e3)
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_zlim(centre[2] - half, centre[2] + half)
+        ax.set_box_aspect((1, 1, 1))
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_zlabel("z (mm)")
