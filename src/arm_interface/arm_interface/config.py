@@ -49,6 +49,21 @@ class ConfigError(ValueError):
         return (type(self), (self.source, self.key, self.message))
 
 
+class ParameterError(ConfigError):
+    """A bad node or command-line parameter (not a preset key).
+
+    ``str(error)`` is one line: ``parameter '<name>': <what is expected>, got <value>``.
+    """
+
+    def __init__(self, name: str, message: str):
+        self.name = name
+        self.source, self.key, self.message = "parameter", name, message
+        ValueError.__init__(self, f"parameter {name!r}: {message}")
+
+    def __reduce__(self):
+        return (type(self), (self.name, self.message))
+
+
 # ---- schema -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class _Key:

@@ -273,11 +273,20 @@ def _run_parser():
 
 def run_main(argv: list[str] | None = None) -> int:
     args = _run_parser().parse_args(argv)
-    gains = asdict(GAIN_PRESETS[args.gains])
+    args.n_nodes = args.n_nodes or None  # --N 0: the preset's, as `soft-arm launch`
+    from reference_gen.ros import RunParameters, exit_on_config_error, run_scenario
+    from segment_controller.ros import check_gains
+
+    overrides = {}
     for flag, keys in (("p", ("p1", "p2")), ("v", ("v1", "v2")), ("i", ("i1", "i2"))):
         if getattr(args, flag) is not None:
-            gains.update({k: getattr(args, flag) for k in keys})
-    gains = ControlGains(**gains)
+            overrides.update({k: getattr(args, flag) for k in keys})
+    # the nodes' checks (one line naming the key, exit 2) before anything runs
+    gains = exit_on_config_error("soft-arm run", lambda: check_gains(args.gains, overrides))
+    exit_on_config_error("soft-arm run", lambda: run_scenario(RunParameters(
+        arm=args.arm, scenario=args.scenario, actuation=args.actuation,
+        n_nodes=args.n_nodes or 0, dt=args.dt or 0.0,
+        amplitude_scale=args.amplitude_scale or 0.0)))
     settings = RunSettings(scenario=args.scenario, arm=args.arm, actuation=args.actuation,
                            timing=args.timing, n_nodes=args.n_nodes, dt=args.dt,
                            duration=args.duration, fail_segment=args.fail_segment, gains=gains,

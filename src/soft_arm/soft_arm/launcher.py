@@ -67,6 +67,10 @@ class LaunchSettings:
     quiet: bool = False
     reference_horizon_s: float = 0.0  #: reference published this far ahead; 0 = the whole run
     executor: str = "events"  #: executor of the simulator, controllers, reference: events | single
+    #: extra ROS parameters of the simulator (max_force, max_moment, test_tip_force, ...)
+    simulator_params: dict = field(default_factory=dict)
+    kill_segment: int = 0  #: fault drill: SIGKILL this segment's controller (0: none) ...
+    kill_at_s: float = 0.0  #: ... once the simulator reports sim time >= this (s)
 
 
 @dataclass
@@ -155,10 +159,36 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None) -> l
     sim_params = {**shared, "mode": s.mode, "timing": s.timing, "duration": float(s.duration),
                   "command_timeout_s": float(s.command_timeout_s),
                   "startup_timeout_s": float(s.startup_timeout_s),
-                  "wait_for_subscribers": wait, **gains}
+                  "wait_for_subscribers": wait, **gains,
+                  **({"progress_period_s": 0.05} if s.kill_segment else {}),
+                  **s.simulator_params}
     driver = [py, "-m", SIMULATOR_MODULE] if s.driver is None else shlex.split(s.driver)
     cmds.append(("simulator", driver + _ros_args("simulator", ns, sim_params)))
     return cmds
+
+
+def check_settings(s: LaunchSettings):
+    """Validate what the nodes will be given, exactly as they will (reference_gen.ros.run_scenario,
+    the gain checks of segment_controller.ros.declare_gain_parameters), so a bad setting fails
+    here before any process starts. Returns the run's arm. Raises ConfigError (one line)."""
+    from arm_interface.config import ParameterError
+    from reference_gen.ros import RunParameters, run_scenario
+    from segment_controller.law import DEFAULT_GAINS
+    from segment_controller.ros import check_gains
+
+    arm = run_scenario(RunParameters(arm=s.arm, scenario=s.scenario, actuation=s.actuation,
+                                     n_nodes=int(s.n_nodes), dt=float(s.dt),
+                                     amplitude_scale=float(s.amplitude_scale),
+                                     namespace=s.namespace)).arm
+    check_gains(s.gains_preset or DEFAULT_GAINS, s.gains)
+    for name, value in (("duration", s.duration), ("reference_horizon_s", s.reference_horizon_s)):
+        if not value >= 0.0:
+            raise ParameterError(name, f"expected a number >= 0 (s; 0 = the default), got {value}")
+    for name, value in (("command_timeout_s", s.command_timeout_s),
+                        ("startup_timeout_s", s.startup_timeout_s)):
+        if not value > 0.0:
+            raise ParameterError(name, f"expected a number > 0 (s), got {value}")
+    return arm
 
 
 class Launch:
@@ -248,6 +278,23 @@ class Launch:
                 self._say(f"sent {signal.Signals(sig).name} to {[c.name for c in alive]}"
                           + (f"; still alive: {left}" if left else ""))
 
+    def _maybe_kill(self) -> None:
+        """Fault drill (--kill-segment K --kill-at T): SIGKILL controller K, by PID, once."""
+        s = self.s
+        if not s.kill_segment or getattr(self, "killed", None) is not None:
+            return
+        done, _, _ = self.progress
+        t = done * (s.dt or self._dt)
+        if t < s.kill_at_s:
+            return
+        for c in self.children:
+            if c.name == f"segment_controller_{s.kill_segment}" and c.proc.poll() is None:
+                os.kill(c.proc.pid, signal.SIGKILL)
+                c.reported = True  # type: ignore[attr-defined]
+                self.killed = (done, t)
+                self._say(f"fault drill: SIGKILL {c.name} (pid {c.proc.pid}) at step {done}, "
+                          f"t = {t:.3f} s")
+
     def run(self) -> LaunchResult:
         s = self.s
         if s.scenario not in SCENARIOS:
@@ -257,9 +304,10 @@ class Launch:
         if s.timing != "sampled":
             raise ValueError("a distributed run uses sampled timing (implicit timing puts the law "
                              "inside the solver: run it in-process with `soft-arm run`)")
-        from arm_interface.config import load_arm
-
-        arm = load_arm(s.arm)  # validates the preset before anything starts
+        arm = check_settings(s)  # every parameter, before any process starts
+        self._dt = arm.dt
+        if s.kill_segment and not 1 <= s.kill_segment <= arm.n_segments:
+            raise ValueError(f"--kill-segment must be in 1..{arm.n_segments}, got {s.kill_segment}")
         out = Path(s.out)
         out.mkdir(parents=True, exist_ok=True)
         logs = out / "logs"
@@ -288,6 +336,7 @@ class Launch:
                 code = sim.proc.poll()
                 if code is not None:
                     break
+                self._maybe_kill()
                 for c in self.children:
                     if c is not sim and c.proc.poll() is not None and not getattr(c, "reported", False):
                         c.reported = True  # type: ignore[attr-defined]
@@ -376,6 +425,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference-horizon", type=float, default=0.0,
                    help="s of reference per trajectory message, renewed at half horizon "
                         "(default 0: the whole run at once)")
+    p.add_argument("--sim-param", action="append", default=[], metavar="NAME:=VALUE",
+                   help="extra simulator parameter (YAML value), e.g. max_moment:=1e-4; repeatable")
+    p.add_argument("--kill-segment", type=int, default=0, metavar="K",
+                   help="fault drill: SIGKILL segment K's controller at --kill-at (not restarted)")
+    p.add_argument("--kill-at", type=float, default=0.0, metavar="T",
+                   help="sim time (s) of the --kill-segment drill")
     p.add_argument("--executor", default="events", choices=("events", "single"),
                    help="rclpy executor of the nodes (default events)")
     return p
@@ -395,7 +450,27 @@ def settings_from_args(args: argparse.Namespace) -> LaunchSettings:
         command_timeout_s=args.command_timeout, startup_timeout_s=args.startup_timeout,
         record=not args.no_record, report=not (args.no_report or args.no_record),
         figures=not args.no_figures, quiet=args.quiet, executor=args.executor,
-        reference_horizon_s=args.reference_horizon)
+        reference_horizon_s=args.reference_horizon,
+        simulator_params=_sim_params(args.sim_param), kill_segment=args.kill_segment,
+        kill_at_s=args.kill_at)
+
+
+def _sim_params(items: list[str]) -> dict:
+    import yaml
+
+    out = {}
+    for item in items:
+        name, sep, value = item.partition(":=")
+        if not sep or not name.strip():
+            raise SystemExit(f"soft-arm launch: --sim-param {item!r}: expected NAME:=VALUE")
+        parsed = yaml.safe_load(value)
+        if isinstance(parsed, str):  # YAML 1.1 reads 1e-4 as a string
+            try:
+                parsed = float(parsed)
+            except ValueError:
+                pass
+        out[name.strip()] = parsed
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -404,8 +479,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = Launch(settings).run()
     except (ValueError, FileExistsError) as exc:
-        print(f"soft-arm launch: {exc}", file=sys.stderr)
-        return 2
+        from reference_gen.ros import EXIT_CONFIG, one_line
+
+        print(f"soft-arm launch: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_CONFIG
     if result.steps_per_s is not None:
         print(f"[soft-arm launch] {result.steps_done}/{result.steps_total} steps, "
               f"{result.steps_per_s:.1f} steps/s, {result.wall_time_s:.1f} s wall")

@@ -9,7 +9,8 @@ simulator that waits for its subscribers before step 0 loses nothing; any other 
 namespace is discovered by polling the graph every ``discovery_period`` and subscribed with QoS
 matching its publishers (transient-local when all of them offer it). SIGINT/SIGTERM finish the
 MCAP file and metadata.yaml. Log time = receive time (system clock, ns since the epoch); publish
-time = the DDS source timestamp.
+time = the DDS source timestamp with ``-p executor:=single``; the receive time with the
+default ``events`` (rclpy's EventsExecutor cannot pass message info).
 """
 from __future__ import annotations
 
@@ -25,7 +26,9 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from arm_interface import wire
+from arm_interface.config import ParameterError
 from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
+from reference_gen.ros import EXIT_CONFIG, declare_typed, exit_on_config_error
 
 #: Subscriber history depth: large, so a burst is not overwritten before the callback runs.
 RECORD_DEPTH = 1000
@@ -34,21 +37,31 @@ RECORD_DEPTH = 1000
 class RecorderNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("recorder", **kwargs)
-        self.output = self.declare_parameter("output", "").value
-        self.namespace = wire.normalize_namespace(self.declare_parameter("namespace", wire.DEFAULT_NAMESPACE).value)
-        n_segments = int(self.declare_parameter("arm.n_segments", 8).value)
-        period = float(self.declare_parameter("discovery_period", 0.2).value)
+        self.output = declare_typed(self, "output", "", "a bag directory to create")
+        self.namespace = wire.normalize_namespace(declare_typed(self, "namespace", wire.DEFAULT_NAMESPACE))
+        n_segments = declare_typed(self, "arm.n_segments", 8, "an integer >= 1")
+        period = declare_typed(self, "discovery_period", 0.2, "a number > 0 (s)")
         if not self.output:
-            raise BagError("parameter 'output' (the bag directory to create) is required")
+            raise ParameterError("output", "missing: expected the bag directory to create")
+        if n_segments < 1:
+            raise ParameterError("arm.n_segments", f"expected an integer >= 1, got {n_segments}")
+        if not period > 0.0:
+            raise ParameterError("discovery_period", f"expected a number > 0 (s), got {period}")
+        self.executor_kind = str(self.declare_parameter("executor", "events").value)
+        if self.executor_kind not in ("events", "single"):
+            raise BagError(f"parameter 'executor' must be 'events' or 'single', got "
+                           f"{self.executor_kind!r}")
         self.bag = BagWriter(self.output)
         self._subscriptions_by_topic: dict[str, object] = {}
         self._skipped: set[str] = set()
         for topic, type_str in wire.segment_topics(n_segments, self.namespace).items():
             kind = wire.topic_kind(topic, self.namespace)
             self._subscribe(topic, type_str, wire.qos_spec(kind))
+        self.discovery_period = period
         self._discover()
-        self.create_timer(period, self._discover)
-        self.create_timer(0.1, self.bag.maybe_flush)
+        if self.executor_kind == "single":
+            self.create_timer(period, self._discover)
+            self.create_timer(0.1, self.bag.maybe_flush)
         self.get_logger().info(
             f"recording {len(self._subscriptions_by_topic)} topics under '{self.namespace or '/'}'"
             f" to {self.bag.path}"
@@ -74,9 +87,17 @@ class RecorderNode(Node):
         self.bag.add_topic(topic, type_str, offered_qos(spec.reliability, spec.durability, spec.history, spec.depth))
         bag = self.bag
 
-        def on_message(data: bytes, info: dict, _topic: str = topic) -> None:
-            now = time.time_ns()
-            bag.write(_topic, data, now, info.get("source_timestamp", now) if isinstance(info, dict) else now)
+        if self.executor_kind == "single":
+            def on_message(data: bytes, info: dict, _topic: str = topic) -> None:
+                now = time.time_ns()
+                bag.write(_topic, data, now,
+                          info.get("source_timestamp", now) if isinstance(info, dict) else now)
+        else:
+            # the EventsExecutor cannot pass message info (a two-argument callback raises
+            # SystemError on this install): publish time = receive time
+            def on_message(data: bytes, _topic: str = topic) -> None:
+                now = time.time_ns()
+                bag.write(_topic, data, now, now)
 
         self._subscriptions_by_topic[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
 
@@ -113,22 +134,44 @@ def spin_until_signal(node: "RecorderNode", drain_s: float = 1.0) -> None:
     """Spin until SIGINT/SIGTERM, then keep taking what already reached the recorder's readers
     (until nothing new arrives for 0.1 s, at most ``drain_s``), so a stop loses nothing.
 
-    The default single-threaded executor, not rclpy.experimental.EventsExecutor: with the wheels
-    on this machine the EventsExecutor's timers never fire and it starves other Python threads
-    (measured), and the recorder needs its flush timer.
+    ``executor`` parameter ``events`` (default): rclpy.experimental.EventsExecutor, spun in
+    bounded slices of 0.1 s; graph discovery and the bag's periodic flush run between slices,
+    not from timers (with the wheels on this machine the EventsExecutor's timers never fire and
+    spin() without a timeout busy-waits). It takes a third less CPU per message than the
+    default executor, whose wait-set rebuild dominated the recorder's profile (measured with
+    py-spy: ~85 % of a core at 150 steps/s). ``single``: SingleThreadedExecutor with timers.
     """
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
-    executor = rclpy.executors.SingleThreadedExecutor()
+    if node.executor_kind == "events":
+        from rclpy.experimental import EventsExecutor
+        from rclpy.task import Future
+
+        executor = EventsExecutor()
+        never = Future()
+        next_discovery = [time.monotonic() + node.discovery_period]
+
+        def spin_once(timeout: float) -> None:
+            executor.spin_until_future_complete(never, timeout_sec=timeout)
+            node.bag.maybe_flush()
+            now = time.monotonic()
+            if now >= next_discovery[0]:
+                next_discovery[0] = now + node.discovery_period
+                node._discover()
+    else:
+        executor = rclpy.executors.SingleThreadedExecutor()
+
+        def spin_once(timeout: float) -> None:
+            executor.spin_once(timeout_sec=timeout)
     executor.add_node(node)
     try:
         while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            spin_once(0.1)
         deadline = time.monotonic() + drain_s
         last, quiet_since = node.bag.message_count, time.monotonic()
         while rclpy.ok() and time.monotonic() < deadline and time.monotonic() - quiet_since < 0.1:
-            executor.spin_once(timeout_sec=0.02)
+            spin_once(0.02)
             if node.bag.message_count != last:
                 last, quiet_since = node.bag.message_count, time.monotonic()
     finally:
@@ -138,11 +181,11 @@ def spin_until_signal(node: "RecorderNode", drain_s: float = 1.0) -> None:
 def main(args: list[str] | None = None) -> None:
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = RecorderNode()
-    except BagError as exc:
-        print(f"recorder: error: {exc}", file=sys.stderr)
+        node = exit_on_config_error("recorder", RecorderNode)
+    except BagError as exc:  # e.g. the output directory exists
+        print(f"recorder: error: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
-        sys.exit(2)
+        sys.exit(EXIT_CONFIG)
     try:
         spin_until_signal(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -28,7 +28,7 @@ Parameters: ``bag`` (required), ``namespace`` (/arm), ``mode`` (lockstep | realt
 simulator), ``startup_timeout_s`` (60), ``settle_s`` (0.3), ``command_tolerance`` (1e-9, N / N m),
 ``first_step`` / ``n_steps`` (0 / 0: the whole bag).
 Exit status: 0 after the last step, 1 when the bag cannot be played, 2 when the subscribers never
-matched.
+matched or a parameter is invalid (one line on stderr naming it, before anything is published).
 Run: ``python -m cosserat_sim.ros.replay_node --ros-args -p bag:=out/run1/bag``
 """
 from __future__ import annotations
@@ -50,7 +50,8 @@ from std_msgs.msg import String
 
 from arm_interface import wire
 from arm_interface.ros_wire import WireError, qos_profile, stamp_ns, time_msg_from_ns, unpack_command, unpack_state
-from reference_gen.ros import make_executor, spin_until
+from arm_interface.config import ParameterError
+from reference_gen.ros import declare_typed, exit_on_config_error, make_executor, spin_until
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 _CONTROLLER_NAME = re.compile(r"^(?:.*/)?segment_controller_([1-9][0-9]*)$")
@@ -173,19 +174,29 @@ class ReplayNode(Node):
 
     def __init__(self) -> None:
         super().__init__("replay")
-        p = {name: self.declare_parameter(name, default).value for name, default in (
+        p = {name: declare_typed(self, name, default) for name, default in (
             ("bag", ""), ("namespace", wire.DEFAULT_NAMESPACE), ("mode", "lockstep"),
             ("command_timeout_s", 2.0), ("startup_timeout_s", 60.0), ("settle_s", 0.3),
-            ("command_tolerance", 1e-9), ("first_step", 0), ("n_steps", 0),
-            ("wait_for_subscribers", ["controllers", "recorder"]))}
+            ("command_tolerance", 1e-9), ("first_step", 0), ("n_steps", 0))}
+        p["wait_for_subscribers"] = self.declare_parameter(
+            "wait_for_subscribers", ["controllers", "recorder"]).value
         if not p["bag"]:
-            raise ValueError("parameter 'bag' (the recorded bag directory) is required")
+            raise ParameterError("bag", "missing: expected the recorded bag directory")
         if p["mode"] not in ("lockstep", "realtime"):
-            raise ValueError(f"parameter 'mode' must be lockstep or realtime, got {p['mode']!r}")
+            raise ParameterError("mode", f"expected lockstep or realtime, got {p['mode']!r}")
+        for name in ("command_timeout_s", "startup_timeout_s"):
+            if not p[name] > 0.0:
+                raise ParameterError(name, f"expected a number > 0 (s), got {p[name]}")
+        for name in ("settle_s", "command_tolerance", "first_step", "n_steps"):
+            if not p[name] >= 0:
+                raise ParameterError(name, f"expected a number >= 0, got {p[name]}")
         self.mode, self.ns = p["mode"], p["namespace"]
         self.timeout_s, self.startup_timeout_s = float(p["command_timeout_s"]), float(p["startup_timeout_s"])
         self.settle_s, self.tolerance = float(p["settle_s"]), float(p["command_tolerance"])
-        self.run = load_run(p["bag"], self.ns, int(p["first_step"]), int(p["n_steps"]))
+        try:
+            self.run = load_run(p["bag"], self.ns, int(p["first_step"]), int(p["n_steps"]))
+        except (ValueError, OSError) as exc:  # exit 1 (the bag cannot be played), not 2
+            raise RuntimeError(f"cannot play bag {p['bag']}: {exc}") from None
         self.segments = self.run.segments
         self.wait = [str(x).strip() for x in p["wait_for_subscribers"] if str(x).strip()]
 
@@ -407,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=sys.argv if argv is None else argv)
     node = None
     try:
-        node = ReplayNode()
+        node = exit_on_config_error("replay", ReplayNode)
         return spin(node)
     except (ValueError, OSError, RuntimeError) as exc:  # no bag, an unreadable one, a bad parameter
         print(f"replay: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)

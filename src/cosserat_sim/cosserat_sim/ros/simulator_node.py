@@ -20,6 +20,20 @@ Modes:
   older than ``staleness_s`` (sim time; 0 = one dt) counts as missing (zero actuation). Ticks that
   come late by more than half a period, or steps slower than dt, count as deadline misses.
 
+Commands (docs/hardware_driver.md section 7): a command is checked before anything uses it;
+wrong length, unknown/missing names, NaN/Inf, or a stamp that is not the current sample (future,
+off the sample grid, a second answer) is *rejected*: it is no answer (lockstep keeps waiting for a
+valid one until the timeout), counted per kind (``rejected_length``, ``rejected_names``,
+``rejected_nonfinite``, ``rejected_stamp``, total ``rejected_commands``). An answer to an earlier
+sample is *late* (``late_commands``), never applied; a failed segment's late answer to the previous
+sample shows its controller is alive, so it rejoins: the wait for the current sample includes it
+again. A valid command beyond ``max_force`` (N, fx fy fz) or ``max_moment`` (N m, mx my mz), per
+component, is clamped to the limit and applied (``clamped_commands``); 0 = no limit (default: a
+simulator has no actuator, and an unlimited plant stays equal to the in-process loop).
+
+Test-only fault: ``test_tip_force`` (N, global [fx, fy, fz]; default zero = off) is applied at
+the tip from ``test_tip_force_from_s`` (sim time) on, to make the solver fail mid-run.
+
 Both: the area scale of every step is the scenario's isovolumetric rule at the time the step
 reaches (reference_gen: A/A0 = 1/|v_bar(t_{i+1})|), as in the in-process loop
 (soft_arm.experiment.ClosedLoop), and the run starts from the static equilibrium at t_0.
@@ -61,9 +75,17 @@ from cosserat_sim.errors import SolverError
 from cosserat_sim.simulator import RodSimulator
 from segment_controller.law import SegmentController
 from segment_controller.ros import declare_gain_parameters
-from reference_gen.ros import declare_run_parameters, make_executor, run_scenario, spin_until
+from reference_gen.ros import (
+    declare_run_parameters,
+    exit_on_config_error,
+    make_executor,
+    run_scenario,
+    spin_until,
+)
 
 MODES = ("lockstep", "realtime")
+#: kinds of rejected commands, counted apart on /diagnostics as rejected_<kind>
+REJECTION_KINDS = ("length", "names", "nonfinite", "stamp")
 _CONTROLLER_NAME = re.compile(r"^(?:.*/)?(?:segment_controller_([1-9][0-9]*)|segment_([1-9][0-9]*)_controller)$")
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -179,8 +201,13 @@ class SimulatorNode(Node):
         self.failed: set[int] = set()
         self.heard_last_step: list[int] = []
         self.latest: dict[int, tuple[int, np.ndarray]] = {}
-        self.rejected = {k: 0 for k in self.segments}
+        self.rejections = {k: dict.fromkeys(REJECTION_KINDS, 0) for k in self.segments}
         self.last_rejection = {k: "" for k in self.segments}
+        self.late = {k: 0 for k in self.segments}
+        self.clamped = {k: 0 for k in self.segments}
+        self.rejoins = {k: 0 for k in self.segments}
+        self.prev_t_ns = -1
+        self._declare_fault_parameters()
         self.timeouts = {k: 0 for k in self.segments}
         self.zeroed_steps = {k: 0 for k in self.segments}
         self.deadline_misses = 0
@@ -207,6 +234,27 @@ class SimulatorNode(Node):
             f"{self.scenario.name} on {arm.name} ({arm.actuation_model}), N = {arm.n_nodes}, "
             f"dt = {arm.dt} s, {self.n_steps} steps, {self.mode}; waiting for "
             f"{sorted(self.wait_controllers.values()) + self.wait_observers}")
+
+    def _declare_fault_parameters(self) -> None:
+        """Actuator limits (max_force N, max_moment N m; 0 = none) and the test-only tip load."""
+        from arm_interface.config import ParameterError
+        from reference_gen.ros import declare_typed
+
+        self.max_force = declare_typed(self, "max_force", 0.0, "a number >= 0 (N; 0 = no limit)")
+        self.max_moment = declare_typed(self, "max_moment", 0.0,
+                                        "a number >= 0 (N m; 0 = no limit)")
+        for name, value in (("max_force", self.max_force), ("max_moment", self.max_moment)):
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ParameterError(name, f"expected a finite number >= 0 (0 = no limit), got "
+                                           f"{value}")
+        force = self.declare_parameter("test_tip_force", [0.0, 0.0, 0.0]).value
+        self.test_tip_force_from_s = declare_typed(self, "test_tip_force_from_s", 0.0)
+        force = np.asarray(list(force), dtype=float)
+        if force.shape != (3,) or not np.isfinite(force).all():
+            raise ParameterError("test_tip_force", f"expected 3 finite numbers (N), got "
+                                                   f"{force.tolist()}")
+        self.test_tip_force = force if np.any(force != 0.0) else None
+        self.test_tip_force_applied = False
 
     def _hold_reference(self, gains) -> None:
         """Initial condition of the in-process loop (soft_arm.experiment.ClosedLoop): the arm at
@@ -308,6 +356,7 @@ class SimulatorNode(Node):
     def _publish_sample(self) -> None:
         """Publish /clock and every segment's state at t_i = step_index * dt."""
         t = self.step_index * self.dt
+        self.prev_t_ns = self.t_ns if self.step_index > 0 else -1
         self.t_ns = wire.seconds_to_nanoseconds(t)
         time_msg(t, self.clock_msg.clock)
         self.clock_pub.publish(self.clock_msg)
@@ -325,39 +374,95 @@ class SimulatorNode(Node):
                                              or self.step_index >= self.n_steps):
             self._publish_visualization(t)
 
-    def _on_command(self, k: int, msg: JointState) -> None:
-        t_ns = stamp_ns(msg)
-        if self.mode == "lockstep" and (not self.waiting or t_ns != self.t_ns or self.answered[k]):
-            # late (the step was taken: timed out), early, repeated, or before step 0
-            self._reject(k, f"stamp {t_ns / 1e9:.9f} s while waiting for "
-                            f"{self.t_ns / 1e9:.9f} s" if self.waiting else
-                         f"stamp {t_ns / 1e9:.9f} s outside a wait")
-            return
-        if self.mode == "realtime" and t_ns > self.t_ns:
-            self._reject(k, f"stamp {t_ns / 1e9:.9f} s is ahead of the state {self.t_ns / 1e9:.9f} s")
-            return
+    def _check_command(self, k: int, msg: JointState) -> tuple[np.ndarray | None, str, str]:
+        """(actuation (n, 6), "", "") of a well-formed command, else (None, kind, reason)."""
+        n6 = 6 * len(self.node_tuples[k])
         try:
+            if len(msg.name) != n6 or len(msg.effort) != n6:
+                return None, "length", (f"{len(msg.name)} names and {len(msg.effort)} efforts, "
+                                        f"expected {n6} of each")
+            effort = np.asarray(msg.effort, dtype=np.float64)
+            bad = np.flatnonzero(~np.isfinite(effort))
+            if bad.size:
+                return None, "nonfinite", f"NaN or Inf in effort (flat index {bad[:5].tolist()})"
             _, actuation = unpack_command(msg, self.node_tuples[k])
-        except WireError as exc:
-            self._reject(k, str(exc))
+        except (WireError, ValueError, TypeError) as exc:
+            return None, "names", str(exc)
+        return actuation, "", ""
+
+    def _on_grid(self, t_ns: int) -> bool:
+        i = int(round(t_ns / 1e9 / self.dt))
+        return i >= 0 and wire.seconds_to_nanoseconds(i * self.dt) == t_ns
+
+    def _on_command(self, k: int, msg: JointState) -> None:
+        actuation, kind, why = self._check_command(k, msg)
+        t_ns = stamp_ns(msg)
+        if actuation is None:
+            self._reject(k, kind, f"{why} (stamp {t_ns / 1e9:.9f} s)")
             return
         if self.mode == "realtime":
-            self.latest[k] = (t_ns, actuation)
+            if t_ns > self.t_ns or not self._on_grid(t_ns):
+                self._reject(k, "stamp", f"stamp {t_ns / 1e9:.9f} s is ahead of the state "
+                                         f"{self.t_ns / 1e9:.9f} s or off the sample grid")
+                return
+            self.latest[k] = (t_ns, self._clamp(k, actuation))
             return
-        self.offset[self.rows[k]] = actuation
+        if self.started and t_ns < self.t_ns and self._on_grid(t_ns):
+            # an answer to a sample already stepped over (it timed out): never applied
+            self.late[k] += 1
+            if k in self.failed and t_ns == self.prev_t_ns:
+                self._rejoin(k, "answered the previous sample late")
+                if self.waiting and not self.answered[k]:
+                    self.pending.add(k)
+            return
+        if not self.waiting or t_ns != self.t_ns:
+            self._reject(k, "stamp", f"stamp {t_ns / 1e9:.9f} s while waiting for "
+                                     f"{self.t_ns / 1e9:.9f} s" if self.waiting else
+                         f"stamp {t_ns / 1e9:.9f} s outside a wait")
+            return
+        if self.answered[k]:
+            self._reject(k, "stamp", f"a second answer to t = {t_ns / 1e9:.9f} s")
+            return
+        self.offset[self.rows[k]] = self._clamp(k, actuation)
         self.answered[k] = True
         if k in self.failed:
-            self.failed.discard(k)
-            self.get_logger().info(f"segment {k} answers again")
+            self._rejoin(k, "answers in time again")
         self.pending.discard(k)
         if not self.pending:
             self._advance()
 
-    def _reject(self, k: int, why: str) -> None:
-        self.rejected[k] += 1
-        self.last_rejection[k] = why
-        self.get_logger().warning(f"segment {k}: rejected command: {why}",
+    def _clamp(self, k: int, actuation: np.ndarray) -> np.ndarray:
+        """The command limited per component to max_force (fx fy fz) and max_moment (mx my mz)."""
+        if self.max_force <= 0.0 and self.max_moment <= 0.0:
+            return actuation
+        limited = actuation.copy()
+        for cols, limit in ((slice(0, 3), self.max_force), (slice(3, 6), self.max_moment)):
+            if limit > 0.0:
+                np.clip(limited[:, cols], -limit, limit, out=limited[:, cols])
+        if not np.array_equal(limited, actuation):
+            self.clamped[k] += 1
+            self.get_logger().warning(
+                f"segment {k}: command clamped to max_force = {self.max_force} N, max_moment = "
+                f"{self.max_moment} N m (largest |value| {np.abs(actuation).max():.3g})",
+                throttle_duration_sec=1.0)
+        return limited
+
+    def _rejoin(self, k: int, why: str) -> None:
+        self.failed.discard(k)
+        self.rejoins[k] += 1
+        self.get_logger().info(f"segment {k} {why} at t = {self.t_ns / 1e9:.6f} s: rejoins")
+        self._publish_diagnostics(*self._status())
+
+    def _reject(self, k: int, kind: str, why: str) -> None:
+        self.rejections[k][kind] += 1
+        self.last_rejection[k] = f"{kind}: {why}"
+        self.get_logger().warning(f"segment {k}: rejected command ({kind}): {why}",
                                   throttle_duration_sec=1.0)
+
+    def _rejected(self, k: int | None = None, kind: str | None = None) -> int:
+        segs = self.segments if k is None else [k]
+        kinds = REJECTION_KINDS if kind is None else (kind,)
+        return sum(self.rejections[j][c] for j in segs for c in kinds)
 
     def _watchdog(self) -> None:
         if not (self.started and self.waiting):
@@ -403,15 +508,22 @@ class SimulatorNode(Node):
         self.heard_last_step = heard
         t_next = (self.step_index + 1) * self.dt
         try:
+            if (self.test_tip_force is not None and not self.test_tip_force_applied
+                    and t_next >= self.test_tip_force_from_s - 1e-9):
+                self.sim.set_tip_load(self.test_tip_force, np.zeros(3))
+                self.test_tip_force_applied = True
+                self.get_logger().warning(f"test_tip_force {self.test_tip_force.tolist()} N "
+                                          f"applied from t = {t_next:.6g} s")
             self.sim.set_actuation(self.offset)
             self.sim.set_area_scale(self.scenario.area_scale(t_next, self.all_nodes))
             report = self.sim.step()
         except SolverError as exc:
-            self._fail(f"solver error at step {self.step_index + 1} (t = {t_next:.6g} s): {exc}")
+            self._fail(f"solver error at step {self.step_index + 1} (t = {t_next:.6g} s): {exc}",
+                       self.step_index + 1, t_next)
             return
         except Exception as exc:  # noqa: BLE001 - any failure stops the run loudly
             self._fail(f"{type(exc).__name__} at step {self.step_index + 1} "
-                       f"(t = {t_next:.6g} s): {exc}")
+                       f"(t = {t_next:.6g} s): {exc}", self.step_index + 1, t_next)
             return
         self.step_index += 1
         self.last_report = report
@@ -446,9 +558,12 @@ class SimulatorNode(Node):
         problems = []
         if self.failed:
             problems.append(f"failed segments {sorted(self.failed)}")
-        rejected = sum(self.rejected.values())
+        rejected = self._rejected()
         if rejected:
             problems.append(f"{rejected} rejected commands")
+        clamped = sum(self.clamped.values())
+        if clamped:
+            problems.append(f"{clamped} clamped commands")
         if self.deadline_misses:
             problems.append(f"{self.deadline_misses} deadline misses")
         if problems:
@@ -479,7 +594,13 @@ class SimulatorNode(Node):
             "retries": self.retries_total,
             "segments_heard": ",".join(str(k) for k in self.heard_last_step),
             "failed_segments": ",".join(str(k) for k in sorted(self.failed)),
-            "rejected_commands": sum(self.rejected.values()),
+            "rejected_commands": self._rejected(),
+            **{f"rejected_{c}": self._rejected(kind=c) for c in REJECTION_KINDS},
+            "late_commands": sum(self.late.values()),
+            "clamped_commands": sum(self.clamped.values()),
+            "rejoins": sum(self.rejoins.values()),
+            "max_force": self.max_force,
+            "max_moment": self.max_moment,
             "command_timeouts": sum(self.timeouts.values()),
             "deadline_misses": self.deadline_misses,
             "steps_per_s": (self.step_index / wall) if wall > 0 else 0.0,
@@ -496,19 +617,24 @@ class SimulatorNode(Node):
             "failed": failed,
             "command_timeouts": self.timeouts[k],
             "zero_actuation_steps": self.zeroed_steps[k],
-            "rejected_commands": self.rejected[k],
+            "rejected_commands": self._rejected(k),
+            **{f"rejected_{c}": self.rejections[k][c] for c in REJECTION_KINDS},
+            "late_commands": self.late[k],
+            "clamped_commands": self.clamped[k],
+            "rejoins": self.rejoins[k],
             "last_rejection": self.last_rejection[k],
         }
         return DiagnosticStatus(level=level, name=f"soft_arm/simulator/segment_{k}",
                                 hardware_id="cosserat_sim", message=message,
                                 values=self._key_values(values))
 
-    def _publish_diagnostics(self, level: bytes, message: str) -> None:
+    def _publish_diagnostics(self, level: bytes, message: str, extra: dict | None = None) -> None:
         msg = DiagnosticArray()
         time_msg(self.step_index * self.dt, msg.header.stamp)
         msg.status = [DiagnosticStatus(level=level, name="soft_arm/simulator",
                                        hardware_id="cosserat_sim", message=message,
-                                       values=self._key_values(self._values()))]
+                                       values=self._key_values({**self._values(),
+                                                                **(extra or {})}))]
         msg.status += [self._segment_status(k) for k in self.segments]
         self.diagnostics_pub.publish(msg)
 
@@ -537,10 +663,15 @@ class SimulatorNode(Node):
         self.get_logger().info(message)
         self._finish(EXIT_OK)
 
-    def _fail(self, message: str) -> None:
+    def _fail(self, message: str, step: int | None = None, t: float | None = None) -> None:
+        """ERROR status naming the step that failed (stopped_at_step / stopped_at_time_s: the
+        step the run could not reach; step / time_s: the last one done), then exit status 1."""
         self.get_logger().error(message)
         print(f"error: {message}", file=sys.stderr, flush=True)
-        self._publish_diagnostics(DiagnosticStatus.ERROR, message)
+        extra = {"error": message}
+        if step is not None:
+            extra.update(stopped_at_step=int(step), stopped_at_time_s=float(t))
+        self._publish_diagnostics(DiagnosticStatus.ERROR, message, extra)
         self._finish(EXIT_RUN_FAILED)
 
     def _finish(self, code: int) -> None:
@@ -600,14 +731,14 @@ def main(argv: list[str] | None = None) -> int:
     code = EXIT_OK
     try:
         try:
-            node = SimulatorNode()
+            node = exit_on_config_error("simulator", SimulatorNode)
         except SolverError as exc:
             print(f"simulator: initial static solve failed: {exc}", file=sys.stderr, flush=True)
             return EXIT_RUN_FAILED
         except Exception as exc:  # bad parameters / arm / scenario
             print(f"simulator: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
             return EXIT_STARTUP_FAILED
-        executor = make_executor(node)
+        executor = exit_on_config_error("simulator", lambda: make_executor(node))
         if spin_until(executor, node.done):
             code = int(node.done.result())
             # let reliable writers deliver the last samples before the process goes away

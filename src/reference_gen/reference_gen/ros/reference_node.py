@@ -23,15 +23,27 @@ from trajectory_msgs.msg import JointTrajectory
 
 from arm_interface import wire
 from arm_interface.ros_wire import pack_reference, qos_profile
-from reference_gen.ros import declare_run_parameters, make_executor, run_scenario, spin_until
+from arm_interface.config import ParameterError
+from reference_gen.ros import (
+    declare_run_parameters,
+    declare_typed,
+    exit_on_config_error,
+    make_executor,
+    run_scenario,
+    spin_until,
+)
 
 
 class ReferenceNode(Node):
     def __init__(self) -> None:
         super().__init__("reference")
         self.params = declare_run_parameters(self)
-        duration = float(self.declare_parameter("duration", 0.0).value)
-        self.horizon_s = float(self.declare_parameter("horizon_s", 0.0).value)
+        duration = declare_typed(self, "duration", 0.0, "a number >= 0 (s)")
+        self.horizon_s = declare_typed(self, "horizon_s", 0.0, "a number >= 0 (s)")
+        for name, value in (("duration", duration), ("horizon_s", self.horizon_s)):
+            if not value >= 0.0:
+                raise ParameterError(name, f"expected a number >= 0 (s; 0 = the default), "
+                                           f"got {value}")
         self.scenario = run_scenario(self.params)
         self.arm = self.scenario.arm
         self.dt = self.arm.dt
@@ -80,8 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=sys.argv if argv is None else argv)
     node = None
     try:
-        node = ReferenceNode()
-        spin_until(make_executor(node))
+        node = exit_on_config_error("reference", ReferenceNode)
+        spin_until(exit_on_config_error("reference", lambda: make_executor(node)))
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     except Exception as exc:  # a bad parameter: say so and exit non-zero

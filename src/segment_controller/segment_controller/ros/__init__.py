@@ -9,12 +9,35 @@ def declare_gain_parameters(node):
     """Declare ``gains`` (a preset of segment_controller.law.GAIN_PRESETS, default DEFAULT_GAINS)
     and one parameter per ControlGains field (default: the preset's value); returns ControlGains.
     Raises ValueError for an unknown preset or an invalid gain."""
-    from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS, ControlGains
+    from reference_gen.ros import declare_typed
+    from segment_controller.law import DEFAULT_GAINS, ControlGains
 
-    preset = str(node.declare_parameter("gains", DEFAULT_GAINS).value)
-    if preset not in GAIN_PRESETS:
-        raise ValueError(f"parameter 'gains' must be one of {sorted(GAIN_PRESETS)}, got {preset!r}")
-    base = asdict(GAIN_PRESETS[preset])
-    values = {f.name: float(node.declare_parameter(f.name, float(base[f.name])).value)
+    preset = declare_typed(node, "gains", DEFAULT_GAINS)
+    base = asdict(check_gains(preset))
+    values = {f.name: declare_typed(node, f.name, float(base[f.name]), "a gain >= 0")
               for f in fields(ControlGains)}
+    return check_gains(preset, values)
+
+
+def check_gains(preset: str, overrides=None):
+    """ControlGains of a GAIN_PRESETS name with ``overrides`` (gain name -> value) applied.
+    Raises ParameterError (one line naming the preset or the gain) for an unknown preset, an
+    unknown gain name or a gain that is negative or not finite. Imports no ROS."""
+    import math
+
+    from arm_interface.config import ParameterError
+    from segment_controller.law import GAIN_PRESETS, ControlGains
+
+    if preset not in GAIN_PRESETS:
+        raise ParameterError("gains", f"unknown gain preset {preset!r}; expected one of "
+                                      f"{', '.join(sorted(GAIN_PRESETS))}")
+    values = asdict(GAIN_PRESETS[preset])
+    names = [f.name for f in fields(ControlGains)]
+    for name, value in (overrides or {}).items():
+        if name not in names:
+            raise ParameterError(name, f"unknown gain; expected one of {', '.join(names)}")
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or not math.isfinite(value) or value < 0.0):
+            raise ParameterError(name, f"expected a gain >= 0 (finite), got {value}")
+        values[name] = float(value)
     return ControlGains.from_mapping(values)

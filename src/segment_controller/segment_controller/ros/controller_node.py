@@ -6,6 +6,10 @@ and the node subscribes to nothing but its own ``<ns>/segment_<k>/state`` and
 computes SegmentController.command(strain, rate, reference(t_i), reference(t_{i+1})) from the
 reference trajectory it holds and publishes ``<ns>/segment_<k>/command`` stamped t_i.
 
+Rejoin: the law starts on the first sample this process answers (t_0, or any t_i when it was
+started mid-run to replace a failed controller) and restarts the same way after a gap in the
+sample stamps: BDF reference history at rest on the current reference, error integral zero.
+
 Parameters: ``segment`` (1..n_segments), the gains ``p1 v1 p2 v2 km1 km2``, ``reference_rate``
 (bdf | analytic) and the shared run parameters (reference_gen.ros.RUN_PARAMETERS: arm, scenario,
 actuation, n_nodes, dt, amplitude_scale, namespace); run it with ``-p use_sim_time:=true``.
@@ -33,7 +37,15 @@ from arm_interface.ros_wire import (
     unpack_reference,
     unpack_state,
 )
-from reference_gen.ros import declare_run_parameters, make_executor, run_scenario, spin_until
+from arm_interface.config import ParameterError
+from reference_gen.ros import (
+    declare_run_parameters,
+    declare_typed,
+    exit_on_config_error,
+    make_executor,
+    run_scenario,
+    spin_until,
+)
 from reference_gen.scenarios import SegmentReference
 from segment_controller.law import SegmentController
 from segment_controller.ros import declare_gain_parameters
@@ -74,17 +86,19 @@ class _Trajectory:
 class SegmentControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("segment_controller")
-        self.segment_index = int(self.declare_parameter("segment", 0).value)
+        self.segment_index = declare_typed(self, "segment", 0, "an integer in 1..n_segments")
         gains = declare_gain_parameters(self)
-        timing = str(self.declare_parameter("timing", "sampled").value)
+        timing = declare_typed(self, "timing", "sampled")
         if timing != "sampled":
-            raise ValueError(f"parameter 'timing' must be 'sampled' over the wire, got {timing!r}")
-        reference_rate = str(self.declare_parameter("reference_rate", "bdf").value)
+            raise ParameterError("timing", f"expected 'sampled' over the wire, got {timing!r}")
+        reference_rate = declare_typed(self, "reference_rate", "bdf")
         self.params = declare_run_parameters(self)
         arm = run_scenario(self.params).arm
         if not 1 <= self.segment_index <= arm.n_segments:
-            raise ValueError(f"parameter 'segment' must be in 1..{arm.n_segments}, got "
-                             f"{self.segment_index}")
+            raise ParameterError("segment", (
+                "missing: expected" if self.segment_index == 0 else "expected") +
+                f" an integer in 1..{arm.n_segments} (this arm's segments), got "
+                f"{self.segment_index}")
         # the only part of the arm this controller is given: its own sections
         self.controller = SegmentController(arm.segment(self.segment_index), gains, "sampled",
                                             reference_rate)
@@ -95,6 +109,7 @@ class SegmentControllerNode(Node):
         self.last_stamp_ns: int | None = None
         self.answered = 0
         self.skipped = 0
+        self.rejoins = 0  #: law restarts after a gap in the samples (or a start mid-run)
         self.command_msg = JointState()
         self.pub = self.create_publisher(JointState, wire.command_topic(k, ns), qos_profile("command"))
         self.create_subscription(JointTrajectory, wire.reference_topic(k, ns), self._on_reference,
@@ -128,6 +143,21 @@ class SegmentControllerNode(Node):
                 return trajectory.sample(i)
         return None
 
+    def _restart_law(self, reference: SegmentReference, t_ns: int) -> None:
+        """Start (or rejoin) on this sample: the BDF reference history at rest on its reference
+        and the error integral at zero. At t_0 that is the in-process loop's start; after a gap
+        (this process restarted mid-run, stalled, or lost samples while the simulator treated
+        the segment as failed, zero actuation) it keeps the integral from carrying error that
+        built up while the commands were not applied, so the segment rejoins without a kick."""
+        if self.last_stamp_ns is not None or t_ns > 0:
+            self.rejoins += 1
+            since = ("the start" if self.last_stamp_ns is None
+                     else f"t = {self.last_stamp_ns / 1e9:.6f} s")
+            self.get_logger().warning(
+                f"state at t = {t_ns / 1e9:.6f} s after a gap (last answered {since}): law "
+                f"restarted (reference history at rest, integral zero)")
+        self.controller.reset(reference)
+
     def _on_state(self, msg: JointState) -> None:
         t_ns = stamp_ns(msg)
         if self.last_stamp_ns is not None and t_ns <= self.last_stamp_ns:
@@ -141,8 +171,8 @@ class SegmentControllerNode(Node):
             return
         now = self._lookup(t_ns)
         nxt = None
+        dt_ns = wire.seconds_to_nanoseconds(self.controller.segment.dt)
         if now is not None:
-            dt_ns = wire.seconds_to_nanoseconds(self.controller.segment.dt)
             nxt = self._lookup(t_ns + dt_ns)
         if now is None or nxt is None:
             self.skipped += 1
@@ -151,8 +181,8 @@ class SegmentControllerNode(Node):
                 throttle_duration_sec=1.0)
             return
         try:
-            if self.last_stamp_ns is None:
-                self.controller.reset(now)  # history at rest on t_0, as the in-process loop
+            if self.last_stamp_ns is None or abs(t_ns - self.last_stamp_ns - dt_ns) > STAMP_TOLERANCE_NS:
+                self._restart_law(now, t_ns)
             actuation = self.controller.command(strain, rate, now, nxt)
         except ValueError as exc:
             self.get_logger().error(f"law failed at t = {t:.6f} s: {exc}")
@@ -170,8 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
-        node = SegmentControllerNode()
-        executor = make_executor(node)
+        node = exit_on_config_error("segment_controller", SegmentControllerNode)
+        executor = exit_on_config_error("segment_controller", lambda: make_executor(node))
         if spin_until(executor, node.reference_received):
             node.subscribe_state()
             spin_until(executor)

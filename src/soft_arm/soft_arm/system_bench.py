@@ -1,0 +1,215 @@
+"""Benchmarks of the distributed system (`soft-arm bench --only system`): figures, no pass/fail.
+
+Every run is the full system started exactly as `soft-arm launch` starts it (soft_arm.launcher:
+recorder, reference node, one controller process per segment, simulator, each a separate
+process over DDS), bending on the hydrogel preset (N = 80 by default):
+
+- ``lockstep_steps_per_s``: lockstep throughput with the recorder (and, as
+  ``lockstep_steps_per_s_no_recorder``, without it), as the simulator reports it from step 0 to
+  the last step (start-up excluded), with the machine's 1-min load average before and after.
+- ``realtime_deadline_miss_percent``: real-time mode at dt = 0.01 s for 60 s of sim time: the
+  simulator's deadline misses (ticks late by more than half a period or steps slower than dt,
+  from its final status line) per tick, in %.
+- ``soak_rss_growth_mb``: a 20,000-step lockstep run; the resident set (VmRSS of
+  /proc/<pid>/status) of every process after warm-up and at the end; growth per process and the
+  largest (MB = 2**20 bytes).
+
+``quick=True`` shortens every run (a smoke run: the figures are rough).
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from .launcher import Launch, LaunchResult, LaunchSettings
+
+#: lockstep steps of the throughput runs, real-time sim seconds, soak steps and warm-up step
+FULL = {"lockstep_steps": 2000, "realtime_s": 60.0, "soak_steps": 20000, "soak_warmup": 2000}
+QUICK = {"lockstep_steps": 150, "realtime_s": 1.5, "soak_steps": 400, "soak_warmup": 100}
+HYDROGEL_DT_S = 0.1  #: the preset's dt (lockstep and soak runs use it)
+REALTIME_DT_S = 0.01
+SOAK_REFERENCE_HORIZON_S = 20.0  #: the soak renews its reference windows (a long-run path too)
+
+_FINISHED = re.compile(r"finished: (\d+) steps in ([0-9.eE+-]+) s \(([0-9.eE+-]+) steps/s\)(.*)$")
+_MISSES = re.compile(r"(\d+) deadline misses")
+
+
+def load_average() -> float:
+    """1-minute load average of the machine."""
+    return round(os.getloadavg()[0], 2)
+
+
+def vm_rss_mb(pid: int) -> float | None:
+    """VmRSS of a process in MB (2**20 bytes), None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _domain_id() -> int:
+    return int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+
+
+def _settings(out: Path, *, steps: int | None = None, duration: float = 0.0, **kwargs) -> LaunchSettings:
+    dt = float(kwargs.pop("dt", 0.0))
+    if steps is not None:
+        duration = steps * (dt or HYDROGEL_DT_S)
+    return LaunchSettings(scenario="bending", arm="hydrogel", duration=duration, dt=dt, out=out,
+                          domain_id=_domain_id(), report=False, figures=False, quiet=True,
+                          **kwargs)
+
+
+def _finished_line(result: LaunchResult) -> tuple[int, float, float, int] | None:
+    """(steps, wall s, steps/s, deadline misses) of the simulator's final status line."""
+    try:
+        lines = (result.logs / "simulator.log").read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        m = _FINISHED.search(line)
+        if m:
+            misses = _MISSES.search(m.group(4))
+            return (int(m.group(1)), float(m.group(2)), float(m.group(3)),
+                    int(misses.group(1)) if misses else 0)
+    return None
+
+
+def _check(result: LaunchResult, what: str) -> tuple[int, float, float, int]:
+    fin = _finished_line(result)
+    if result.simulator_code != 0 or fin is None:
+        raise RuntimeError(f"{what}: the run failed (simulator exit {result.simulator_code}; "
+                           f"logs in {result.logs})")
+    return fin
+
+
+class _RssSampler:
+    """Samples VmRSS of every child of a Launch at a warm-up step and at the last step."""
+
+    def __init__(self, launch: Launch, warmup_step: int, final_step: int):
+        self.launch, self.warmup_step, self.final_step = launch, warmup_step, final_step
+        self.warm: dict[str, float] = {}
+        self.end: dict[str, float] = {}
+        self.end_step = 0
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _sample(self) -> dict[str, float]:
+        out = {}
+        for child in list(self.launch.children):
+            rss = vm_rss_mb(child.proc.pid)
+            if rss is not None and child.proc.poll() is None:
+                out[child.name] = rss
+        return out
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            done = self.launch.progress[0]
+            if not self.warm and done >= self.warmup_step:
+                self.warm = self._sample()
+            if self.warm and done < self.final_step:
+                # the latest sample before the end: the simulator exits right after its last step
+                sample = self._sample()
+                if len(sample) == len(self.warm):
+                    self.end, self.end_step = sample, done
+            time.sleep(0.2)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5.0)
+
+
+def lockstep_figures(steps: int, record: bool, root: Path) -> dict:
+    load_before = load_average()
+    result = Launch(_settings(root / ("lockstep" if record else "lockstep_norec"), steps=steps,
+                              record=record)).run()
+    done, wall, rate, _ = _check(result, "lockstep run")
+    return {"value": rate, "steps": done, "wall_s": wall, "recorder": record,
+            "load_average_before": load_before, "load_average_after": load_average()}
+
+
+def realtime_figures(sim_seconds: float, root: Path) -> dict:
+    load_before = load_average()
+    result = Launch(_settings(root / "realtime", duration=sim_seconds, dt=REALTIME_DT_S,
+                              mode="realtime")).run()
+    done, wall, rate, misses = _check(result, "real-time run")
+    return {"value": 100.0 * misses / max(done, 1), "deadline_misses": misses, "steps": done,
+            "dt_s": REALTIME_DT_S, "wall_s": wall, "steps_per_s": rate,
+            "load_average_before": load_before, "load_average_after": load_average()}
+
+
+def soak_figures(steps: int, warmup_step: int, root: Path) -> dict:
+    load_before = load_average()
+    launch = Launch(_settings(root / "soak", steps=steps,
+                              reference_horizon_s=SOAK_REFERENCE_HORIZON_S))
+    sampler = _RssSampler(launch, warmup_step, steps)
+    sampler.start()
+    try:
+        result = launch.run()
+    finally:
+        sampler.stop()
+    done, wall, rate, _ = _check(result, "soak run")
+    if not sampler.warm or not sampler.end:
+        raise RuntimeError(f"soak run: no RSS samples (warm-up at step {warmup_step}, "
+                           f"{done} steps done)")
+    growth = {name: round(sampler.end[name] - sampler.warm[name], 2) for name in sampler.warm}
+    return {"value": max(growth.values()), "growth_mb": growth,
+            "rss_warm_mb": {k: round(v, 1) for k, v in sampler.warm.items()},
+            "rss_end_mb": {k: round(v, 1) for k, v in sampler.end.items()},
+            "warmup_step": warmup_step, "end_step": sampler.end_step, "steps": done,
+            "steps_per_s": rate, "wall_s": wall,
+            "load_average_before": load_before, "load_average_after": load_average()}
+
+
+def run_system_benchmarks(quick: bool = False, only: tuple[str, ...] | None = None) -> dict:
+    """The distributed-system figures (see the module docstring) as a dict of
+    ``{name: {"value": ..., details}}``; prints each as it is measured. ``only`` picks a subset
+    of ("lockstep", "realtime", "soak"). Raises RuntimeError when a run fails."""
+    cfg = QUICK if quick else FULL
+    parts = only or ("lockstep", "realtime", "soak")
+    figures: dict = {}
+    root = Path(tempfile.mkdtemp(prefix="soft_arm_system_bench_"))
+    try:
+        if "lockstep" in parts:
+            figures["lockstep_steps_per_s"] = lockstep_figures(cfg["lockstep_steps"], True, root)
+            _show("lockstep_steps_per_s", figures["lockstep_steps_per_s"])
+            figures["lockstep_steps_per_s_no_recorder"] = lockstep_figures(
+                cfg["lockstep_steps"], False, root)
+            _show("lockstep_steps_per_s_no_recorder", figures["lockstep_steps_per_s_no_recorder"])
+        if "realtime" in parts:
+            figures["realtime_deadline_miss_percent"] = realtime_figures(cfg["realtime_s"], root)
+            _show("realtime_deadline_miss_percent", figures["realtime_deadline_miss_percent"])
+        if "soak" in parts:
+            figures["soak_rss_growth_mb"] = soak_figures(cfg["soak_steps"], cfg["soak_warmup"], root)
+            _show("soak_rss_growth_mb", figures["soak_rss_growth_mb"])
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    return figures
+
+
+def _show(name: str, fig: dict) -> None:
+    extra = ", ".join(f"{k}={v}" for k, v in fig.items() if k != "value")
+    print(f"[system bench] {name}: {fig['value']:.4g} ({extra})", flush=True)
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--only", nargs="*", choices=("lockstep", "realtime", "soak"), default=None)
+    a = p.parse_args()
+    print(json.dumps(run_system_benchmarks(a.quick, tuple(a.only) if a.only else None), indent=2))
