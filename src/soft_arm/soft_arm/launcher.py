@@ -364,7 +364,6 @@ class Launch:
         metrics = None
         report_dir = None
         if bag is not None and (bag / "metadata.yaml").exists():
-            self._say(f"bag: {bag}")
             if s.report:
                 # soft_arm.report is its own module (another engineer's): fail loudly if missing
                 from soft_arm.report import write_report
@@ -372,7 +371,6 @@ class Launch:
                 try:
                     metrics = write_report(bag, out, s.namespace, figures=s.figures)
                     report_dir = out
-                    self._say(f"report: {out / 'metrics.json'}")
                     self._say("NRMSE %: " + ", ".join(
                         f"{c} {v:.2f}" for c, v in metrics.get("nrmse_percent", {}).items()))
                 except Exception as exc:  # noqa: BLE001 - the bag is still there; say why

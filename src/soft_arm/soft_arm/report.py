@@ -32,6 +32,7 @@ class BagSeries:
     n_segments: int
     diagnostics: list[dict]  #: key/value dicts of every /diagnostics status, in order
     description: dict | None  #: the arm description the simulator published, if any
+    malformed_commands: int = 0  #: recorded commands that violate the wire contract
 
 
 def _t(stamp) -> float:
@@ -59,6 +60,7 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
     backbone: dict[float, np.ndarray] = {}
     diagnostics: list[dict] = []
     description = None
+    malformed = 0
     segments: set[int] = set()
     for record in read_bag(bag):
         topic, msg = record.topic, record.msg
@@ -73,9 +75,18 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
                 states.setdefault(_t(msg.header.stamp), []).append(
                     (nodes, comps, np.asarray(msg.position, dtype=float)))
             elif kind == "command":
-                nodes, comps = _node_rows(msg.name, wire.ACTUATION_COMPONENTS)
-                commands.setdefault(_t(msg.header.stamp), []).append(
-                    (nodes, comps, np.asarray(msg.effort, dtype=float)))
+                # the bag keeps commands as sent, bad ones included (the simulator rejected
+                # those): count them, keep the well-formed ones
+                effort = np.asarray(msg.effort, dtype=float)
+                try:
+                    nodes, comps = _node_rows(msg.name, wire.ACTUATION_COMPONENTS)
+                except wire.WireError:
+                    malformed += 1
+                    continue
+                if effort.shape != nodes.shape or not np.all(np.isfinite(effort)):
+                    malformed += 1
+                    continue
+                commands.setdefault(_t(msg.header.stamp), []).append((nodes, comps, effort))
             else:
                 nodes, comps = _node_rows(msg.joint_names, wire.STRAIN_COMPONENTS)
                 t0 = _t(msg.header.stamp)
@@ -121,7 +132,7 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
         if i is not None and p.shape[0] == n_nodes + 1:
             positions[i] = p
     return BagSeries(time, strain, reference, actuation, positions, n_nodes,
-                     len(segments), diagnostics, description)
+                     len(segments), diagnostics, description, malformed)
 
 
 def normalize(ns: str) -> str:
@@ -159,6 +170,7 @@ def metrics_from_series(series: BagSeries) -> dict:
         "t_start_s": float(series.time[0]),
         "t_end_s": float(series.time[-1]),
         "samples_without_full_command": missing_commands,
+        "malformed_commands_recorded": series.malformed_commands,
         "stopped_with_error": errors[-1] if errors else None,
         "last_diagnostics": last,
         "description": series.description,

@@ -11,10 +11,12 @@ process over DDS), bending on the hydrogel preset (N = 80 by default):
   simulator's deadline misses (ticks late by more than half a period or steps slower than dt,
   from its final status line) per tick, in %.
 - ``soak_rss_growth_mb``: a 20,000-step lockstep run; the resident set (VmRSS of
-  /proc/<pid>/status) of every process after warm-up and at the end; growth per process and the
-  largest (MB = 2**20 bytes).
+  /proc/<pid>/status) of every process after warm-up and at the end (the last sample, every
+  0.2 s, while every process is still up: within one progress period, 0.5 s, of the last step);
+  growth per process and the largest (MB = 2**20 bytes).
 
-``quick=True`` shortens every run (a smoke run: the figures are rough).
+``quick=True`` shortens every run (a smoke run: the figures are rough) and takes the
+with-recorder lockstep figure from the soak run (three launches instead of four).
 """
 from __future__ import annotations
 
@@ -182,8 +184,20 @@ def run_system_benchmarks(quick: bool = False, only: tuple[str, ...] | None = No
     figures: dict = {}
     root = Path(tempfile.mkdtemp(prefix="soft_arm_system_bench_"))
     try:
+        if "soak" in parts:
+            figures["soak_rss_growth_mb"] = soak_figures(cfg["soak_steps"], cfg["soak_warmup"], root)
+            _show("soak_rss_growth_mb", figures["soak_rss_growth_mb"])
         if "lockstep" in parts:
-            figures["lockstep_steps_per_s"] = lockstep_figures(cfg["lockstep_steps"], True, root)
+            soak = figures.get("soak_rss_growth_mb")
+            if quick and soak is not None:
+                # a smoke run: the soak is a lockstep run with the recorder; spare a launch
+                figures["lockstep_steps_per_s"] = {
+                    "value": soak["steps_per_s"], "steps": soak["steps"], "wall_s": soak["wall_s"],
+                    "recorder": True, "from": "soak run",
+                    "load_average_before": soak["load_average_before"],
+                    "load_average_after": soak["load_average_after"]}
+            else:
+                figures["lockstep_steps_per_s"] = lockstep_figures(cfg["lockstep_steps"], True, root)
             _show("lockstep_steps_per_s", figures["lockstep_steps_per_s"])
             figures["lockstep_steps_per_s_no_recorder"] = lockstep_figures(
                 cfg["lockstep_steps"], False, root)
@@ -191,9 +205,6 @@ def run_system_benchmarks(quick: bool = False, only: tuple[str, ...] | None = No
         if "realtime" in parts:
             figures["realtime_deadline_miss_percent"] = realtime_figures(cfg["realtime_s"], root)
             _show("realtime_deadline_miss_percent", figures["realtime_deadline_miss_percent"])
-        if "soak" in parts:
-            figures["soak_rss_growth_mb"] = soak_figures(cfg["soak_steps"], cfg["soak_warmup"], root)
-            _show("soak_rss_growth_mb", figures["soak_rss_growth_mb"])
     finally:
         shutil.rmtree(root, ignore_errors=True)
     return figures

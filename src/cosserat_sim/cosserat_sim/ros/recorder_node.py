@@ -137,9 +137,10 @@ def spin_until_signal(node: "RecorderNode", drain_s: float = 1.0) -> None:
     ``executor`` parameter ``events`` (default): rclpy.experimental.EventsExecutor, spun in
     bounded slices of 0.1 s; graph discovery and the bag's periodic flush run between slices,
     not from timers (with the wheels on this machine the EventsExecutor's timers never fire and
-    spin() without a timeout busy-waits). It takes a third less CPU per message than the
-    default executor, whose wait-set rebuild dominated the recorder's profile (measured with
-    py-spy: ~85 % of a core at 150 steps/s). ``single``: SingleThreadedExecutor with timers.
+    spin() without a timeout busy-waits). It halves the recorder's CPU time: 1.7-1.9 ms per
+    lockstep step (about 18 messages) against 3.2-3.7 ms with the default executor, whose
+    wait-set rebuild dominated the profile (py-spy; measured with soft_arm.system_bench's
+    launch on this 2-core machine). ``single``: SingleThreadedExecutor with timers.
     """
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -483,8 +483,7 @@ class SimulatorNode(Node):
         if self.done.done():
             return
         now = wallclock.perf_counter()
-        if now - self.last_tick > 1.5 * self.dt:
-            self.deadline_misses += 1
+        late = now - self.last_tick > 1.5 * self.dt
         self.last_tick = now
         for k in self.segments:
             item = self.latest.get(k)
@@ -492,7 +491,8 @@ class SimulatorNode(Node):
                 self.offset[self.rows[k]] = item[1]
                 self.answered[k] = True
         self._advance()
-        if wallclock.perf_counter() - now > self.dt:
+        # at most one miss per tick (late, or a step slower than dt), so misses/ticks is a rate
+        if late or wallclock.perf_counter() - now > self.dt:
             self.deadline_misses += 1
 
     def _advance(self) -> None:

@@ -68,6 +68,10 @@ class _Trajectory:
         self.rate = rate if rate is not None else np.zeros_like(strain)
         self.accel = accel if accel is not None else np.zeros_like(strain)
         self.nodes = nodes
+        # the scenario's own area rule A/A0 = 1/|v_bar| (reference_gen.scenarios.reference),
+        # for the whole window at once: (T, n)
+        self.area = 1.0 / np.linalg.norm(strain[:, :, :3], axis=2)
+        self._samples: dict[int, SegmentReference] = {}
 
     def index(self, t_ns: int) -> int | None:
         i = int(np.searchsorted(self.t_ns, t_ns - STAMP_TOLERANCE_NS))
@@ -76,11 +80,15 @@ class _Trajectory:
         return None
 
     def sample(self, i: int) -> SegmentReference:
-        strain = self.strain[i]
-        # the scenario's own area rule A/A0 = 1/|v_bar| (reference_gen.scenarios.reference)
-        area = 1.0 / np.linalg.norm(strain[:, :3], axis=1)
-        return SegmentReference(int(self.t_ns[i]) / 1e9, self.nodes, strain, self.rate[i],
-                                self.accel[i], area)
+        """The reference at sample i (immutable; cached: step i's "next" is step i+1's "now")."""
+        ref = self._samples.get(i)
+        if ref is None:
+            if len(self._samples) > 4:
+                self._samples.clear()
+            ref = self._samples[i] = SegmentReference(
+                int(self.t_ns[i]) / 1e9, self.nodes, self.strain[i], self.rate[i],
+                self.accel[i], self.area[i])
+        return ref
 
 
 class SegmentControllerNode(Node):

@@ -1,0 +1,549 @@
+"""Fault tolerance of the distributed system, over real DDS between real processes.
+
+- A segment controller killed with SIGKILL mid-run (lockstep): the simulator marks the segment
+  failed within ``command_timeout_s`` (zero actuation, on /diagnostics and so in the bag) and keeps
+  stepping; the other segments keep tracking about as well as in the nominal run; a restarted
+  controller process rejoins and its segment tracks again.
+- Bad commands from a rogue process on a segment's command topic while the real controllers run:
+  wrong length, unknown names, NaN/Inf, a stamp that is not the current sample: rejected and
+  counted per kind, and the run equals the clean in-process run (the rejected commands changed
+  nothing). A command beyond ``max_force``/``max_moment`` is clamped: the run equals the
+  in-process loop with the same per-component clamp.
+- An impossible load mid-run (the test-only ``test_tip_force``) through the launcher: the
+  simulator exits 1 with an ERROR diagnostic naming the step, every process is stopped, the bag
+  is readable and the report says where the run stopped.
+
+The nominal references are the in-process loop (soft_arm.experiment.ClosedLoop), which the
+distributed lockstep run reproduces to 1e-9 (tests/test_distributed.py).
+
+Run as a script, this file is the rogue publisher: ``python tests/test_faults.py --rogue
+'2:length,3:names' --domain-id D`` (see :func:`rogue_main`).
+"""
+from __future__ import annotations
+
+import argparse
+import array
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("rosbags")
+
+PYTHON = sys.executable
+REPO = Path(__file__).resolve().parents[1]
+N_NODES = 40  # hydrogel preset at N = 40: 8 segments of 5 nodes, dt = 0.1 s
+COMMAND_TIMEOUT_S = 0.5
+BAD_SEGMENTS = {2: "length", 3: "names", 5: "nonfinite", 6: "stamp"}
+
+
+def _env(domain_id: int) -> dict[str, str]:
+    paths = [str(REPO / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller",
+                                            "reference_gen", "soft_arm")]
+    old = os.environ.get("PYTHONPATH", "")
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                PYTHONPATH=os.pathsep.join(paths + ([old] if old else [])), PYTHONUNBUFFERED="1")
+
+
+# ---- the system, started process by process (the launcher's own command lines) ---------------
+class System:
+    """Recorder, reference, controllers and simulator as `soft-arm launch` starts them
+    (soft_arm.launcher.node_commands), each its own process, plus extra processes; every process
+    is ended by its PID."""
+
+    def __init__(self, tmp: Path, domain_id: int, duration: float, sim_params: dict | None = None,
+                 extra: list[tuple[str, list[str]]] | None = None):
+        from soft_arm.launcher import LaunchSettings, node_commands
+
+        self.tmp = tmp
+        self.bag = tmp / "bag"
+        self.env = _env(domain_id)
+        settings = LaunchSettings(scenario="bending", n_nodes=N_NODES, duration=duration,
+                                  command_timeout_s=COMMAND_TIMEOUT_S, startup_timeout_s=90.0,
+                                  simulator_params={"progress_period_s": 0.05,
+                                                    **(sim_params or {})})
+        self.commands = dict(node_commands(settings, 8, self.bag))
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.step = 0
+        self.sim_lines: list[str] = []
+        for name, argv in list(self.commands.items())[:-1] + list(extra or []):
+            self.start(name, argv)
+        self.start("simulator", self.commands["simulator"])
+
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+        self.commands.setdefault(name, argv)
+        if name == "simulator":
+            proc = subprocess.Popen(argv, env=self.env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True, start_new_session=True)
+            threading.Thread(target=self._pump, args=(proc,), daemon=True).start()
+        else:
+            log = open(self.tmp / f"{name}.{len(self.procs)}.log", "w")
+            proc = subprocess.Popen(argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
+            log.close()
+        self.procs[name] = proc
+        return proc
+
+    def _pump(self, proc: subprocess.Popen) -> None:
+        for line in proc.stdout:
+            self.sim_lines.append(line)
+            if line.startswith("progress "):
+                self.step = int(line.split()[1].split("/")[0])
+
+    def wait_step(self, step: int, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        while self.step < step:
+            if self.procs["simulator"].poll() is not None or time.monotonic() > end:
+                raise AssertionError(f"simulator did not reach step {step} (at {self.step}): "
+                                     + "".join(self.sim_lines[-20:]))
+            time.sleep(0.01)
+
+    def wait_simulator(self, timeout: float) -> int:
+        try:
+            return self.procs["simulator"].wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError("simulator still running: " + "".join(self.sim_lines[-20:]))
+
+    def kill(self, name: str) -> None:
+        os.kill(self.procs[name].pid, signal.SIGKILL)
+        self.procs[name].wait(timeout=10)
+
+    def close(self) -> None:
+        """Simulator first, then the other nodes, the recorder last (it finalises the bag)."""
+        time.sleep(0.5)  # the recorder's readers may still hold the last samples
+        order = ["simulator"] + [n for n in self.procs if n not in ("simulator", "recorder")] + \
+            ["recorder"]
+        for sig, grace in ((signal.SIGINT, 10.0), (signal.SIGKILL, 5.0)):
+            for name in order:
+                p = self.procs.get(name)
+                if p is not None and p.poll() is None:
+                    os.kill(p.pid, sig)
+                    try:
+                        p.wait(timeout=grace)
+                    except subprocess.TimeoutExpired:
+                        pass
+
+
+def in_process(duration: float, clamp: tuple[float, float] | None = None):
+    """Strains (T, N+1, 6) and applied actuation of the in-process sampled loop; with ``clamp``
+    = (max_force, max_moment) every command is clamped per component as the simulator does.
+    Returns (loop, strain, actuation, clamped count per segment)."""
+    from cosserat_sim.simulator import RodSimulator
+    from soft_arm.experiment import ClosedLoop, RunSettings
+
+    loop = ClosedLoop(RunSettings(scenario="bending", n_nodes=N_NODES, duration=duration))
+    clamped = {k: 0 for k in range(1, 9)}
+    if clamp is not None:
+        max_force, max_moment = clamp
+        sim = loop.sim
+
+        def set_actuation(offset, strain_gain=None, rate_gain=None):
+            limited = np.array(offset, dtype=float)
+            np.clip(limited[:, :3], -max_force, max_force, out=limited[:, :3])
+            np.clip(limited[:, 3:], -max_moment, max_moment, out=limited[:, 3:])
+            for k in clamped:
+                rows = loop.arm.segment_nodes(k)
+                clamped[k] += int(not np.array_equal(limited[rows], np.asarray(offset)[rows]))
+            RodSimulator.set_actuation(sim, limited, strain_gain, rate_gain)
+
+        sim.set_actuation = set_actuation  # after the initial hold (not a command)
+    strain = [loop.sim.strains.copy()]
+    actuation = []
+    for _ in range(loop.n_steps):
+        loop.step()
+        actuation.append(loop.offset.copy())
+        strain.append(loop.sim.strains.copy())
+    return loop, np.array(strain), np.array(actuation), clamped
+
+
+def _series(bag: Path):
+    from soft_arm.report import read_series
+
+    return read_series(bag)
+
+
+def _read_independently(bag: Path):
+    """(strain (T, N+1, 6) over the state stamps, diagnostics as dicts) read with `rosbags`,
+    independent of ROS and of soft_arm.report (which parses every recorded command)."""
+    from types import SimpleNamespace
+
+    from rosbags.highlevel import AnyReader
+
+    from arm_interface import wire
+
+    states: dict[int, dict[int, np.ndarray]] = {}
+    diagnostics = []
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            parsed = wire.parse_segment_topic(conn.topic)
+            if parsed is not None and parsed[2] == "state":
+                msg = reader.deserialize(raw, conn.msgtype)
+                nodes = sorted({int(n.split("/")[0]) for n in msg.name})
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                states.setdefault(stamp, {})[parsed[1]] = (
+                    nodes, np.asarray(msg.position, dtype=float).reshape(-1, 6))
+            elif conn.topic == wire.DIAGNOSTICS_TOPIC:
+                msg = reader.deserialize(raw, conn.msgtype)
+                for st in msg.status:
+                    d = {kv.key: kv.value for kv in st.values}
+                    d.update(name=st.name, level=int(st.level), message=st.message,
+                             stamp=msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+                    diagnostics.append(d)
+    stamps = sorted(states)
+    strain = np.full((len(stamps), N_NODES + 1, 6), np.nan)
+    for i, stamp in enumerate(stamps):
+        for nodes, values in states[stamp].values():
+            strain[i, nodes] = values
+    return SimpleNamespace(time=np.array(stamps) / 1e9, strain=strain, diagnostics=diagnostics)
+
+
+def _segment_statuses(series) -> dict[int, list[dict]]:
+    out: dict[int, list[dict]] = {}
+    for d in series.diagnostics:
+        name = d["name"]
+        if name.startswith("soft_arm/simulator/segment_"):
+            out.setdefault(int(name.rsplit("_", 1)[1]), []).append(d)
+    return out
+
+
+def _driver_statuses(series) -> list[dict]:
+    return [d for d in series.diagnostics if d["name"] == "soft_arm/simulator"]
+
+
+# ---- 1. a failed segment: SIGKILL, passive, reported, the rest tracks, a restart rejoins ------
+KILLED = 4
+KILL_DURATION_S = 120.0  # the bending period, 1200 lockstep steps: room for a restart (~5 s wall)
+KILL_AT_STEP = 50
+
+
+@pytest.fixture(scope="module")
+def killed_run(tmp_path_factory):
+    domain_id = int(os.environ["ROS_DOMAIN_ID"])  # conftest: this session's own id
+    tmp = tmp_path_factory.mktemp("kill")
+    system = System(tmp, domain_id, KILL_DURATION_S)
+    name = f"segment_controller_{KILLED}"
+    try:
+        system.wait_step(KILL_AT_STEP, timeout=120)
+        kill_wall_ns = time.time_ns()
+        system.kill(name)
+        system.wait_step(system.step + 5, timeout=30)  # it went on without segment 4
+        restart_step = system.step
+        system.start(name, system.commands[name])  # the same command line: a fresh process
+        code = system.wait_simulator(timeout=180)
+    finally:
+        system.close()
+    return code, system, kill_wall_ns, restart_step
+
+
+def test_killed_controller_is_failed_reported_and_bounded(killed_run):
+    code, system, kill_wall_ns, _ = killed_run
+    assert code == 0, "".join(system.sim_lines[-20:])
+    from cosserat_sim.ros.bag_writer import read_bag
+
+    first_failed_ns = None
+    for rec in read_bag(system.bag, ["/diagnostics"]):
+        for st in rec.msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name == "soft_arm/simulator" and str(KILLED) in values["failed_segments"].split(","):
+                first_failed_ns = rec.log_time_ns
+                break
+        if first_failed_ns is not None:
+            break
+    assert first_failed_ns is not None, "the bag's /diagnostics never list the killed segment"
+    # noticed within the configured bound (plus a generous allowance for a loaded machine)
+    assert (first_failed_ns - kill_wall_ns) / 1e9 < COMMAND_TIMEOUT_S + 2.0
+    series = _series(system.bag)
+    seg = _segment_statuses(series)[KILLED]
+    failed = [d for d in seg if d["failed"] == "true"]
+    assert failed and all(d["level"] == 1 for d in failed)  # WARN while failed
+    # one bounded wait, then it is not waited for; zero actuation meanwhile
+    assert int(seg[-1]["command_timeouts"]) == 1
+    assert int(seg[-1]["zero_actuation_steps"]) >= 5
+    assert int(seg[-1]["rejoins"]) >= 1 and seg[-1]["failed"] == "false"
+    last = _driver_statuses(series)[-1]
+    assert last["message"].startswith("finished") and last["failed_segments"] == ""
+    assert int(last["command_timeouts"]) == 1
+    # every sample was published and recorded: the simulator never stopped
+    assert len(series.time) == int(round(KILL_DURATION_S / 0.1)) + 1
+
+
+def _nrmse_segments(series) -> dict[int, dict[str, float]]:
+    from soft_arm.report import metrics_from_series
+
+    return {int(k): v for k, v in metrics_from_series(series)["nrmse_percent_per_segment"].items()}
+
+
+def test_other_segments_keep_tracking_and_restarted_one_rejoins(killed_run):
+    code, system, _, restart_step = killed_run
+    assert code == 0
+    import dataclasses
+
+    series = _series(system.bag)
+    loop, strain, _, _ = in_process(KILL_DURATION_S)
+    reference = series.reference
+    failed_run = _nrmse_segments(series)
+    nominal = _nrmse_segments(dataclasses.replace(series, strain=strain))
+    print(f"NRMSE % per segment (ux, uy), nominal -> segment {KILLED} killed at step "
+          f"{KILL_AT_STEP} and restarted:")
+    for k in range(1, 9):
+        print(f"  {k}: {nominal[k]['ux']:.2f}, {nominal[k]['uy']:.2f} -> "
+              f"{failed_run[k]['ux']:.2f}, {failed_run[k]['uy']:.2f}")
+    for k in range(1, 9):
+        if k == KILLED:
+            continue
+        for c in ("ux", "uy"):
+            assert failed_run[k][c] <= nominal[k][c] + 1.0 + 0.5 * nominal[k][c], \
+                (k, c, failed_run[k][c], nominal[k][c])
+    # the killed segment: lost while failed, tracks again after the restart
+    rows = loop.arm.segment_nodes(KILLED)
+    # (a sample the recorder missed is NaN: left out)
+    err = np.abs(series.strain[:, rows, 3:5] - reference[:, rows, 3:5]).max(axis=(1, 2))
+    err_nominal = np.abs(strain[:, rows, 3:5] - reference[:, rows, 3:5]).max(axis=(1, 2))
+    seg = _segment_statuses(series)[KILLED]
+    rejoined = [round(d["stamp"] / 0.1) for d in seg if d["failed"] == "false"
+                and int(d["rejoins"]) >= 1]
+    assert rejoined, "segment 4 never rejoined"
+    back = rejoined[0]
+    assert back < len(err) - 200, f"rejoined at step {back}: too late to check tracking"
+    down = slice(KILL_AT_STEP + 10, back)
+    # after the rejoin the error decays with the closed loop's time constant
+    # (1 + v1) tau / (1 + p1) (Kelvin-Voigt damping time tau, a few s): judge the last 10 s
+    after = slice(max(back + 30, len(err) - 100), None)
+    amplitude = np.abs(reference[:, rows, 3:5]).max()
+    assert np.nanmax(err[down]) > 0.2 * amplitude  # passive: it did lose the reference
+    assert np.isfinite(err[after]).sum() >= 0.9 * err[after].size
+    assert np.nanmax(err[after]) <= 2.0 * err_nominal[after].max() + 1e-3 * amplitude, \
+        (np.nanmax(err[after]), err_nominal[after].max(), amplitude)
+    print(f"segment {KILLED}: failed steps {KILL_AT_STEP}..{back}, max |error| "
+          f"{np.nanmax(err[down]):.3g} 1/m while failed, {np.nanmax(err[after]):.3g} 1/m from "
+          f"step {after.start} on (nominal {err_nominal[after].max():.3g}; amplitude "
+          f"{amplitude:.3g})")
+
+
+# ---- 2. bad commands from a rogue process -------------------------------------------------------
+BAD_DURATION_S = 4.0
+
+
+@pytest.fixture(scope="module")
+def clean_in_process():
+    return in_process(BAD_DURATION_S)
+
+
+@pytest.fixture(scope="module")
+def rogue_run(tmp_path_factory):
+    domain_id = int(os.environ["ROS_DOMAIN_ID"])
+    tmp = tmp_path_factory.mktemp("rogue")
+    spec = ",".join(f"{k}:{kind}" for k, kind in BAD_SEGMENTS.items())
+    rogue = [PYTHON, str(Path(__file__).resolve()), "--rogue", spec]
+    # the simulator also waits for the rogue (it subscribes every state topic), so the rogue
+    # is there from step 0
+    wait = [f"segment_controller_{k}" for k in range(1, 9)] + ["recorder", "rogue"]
+    system = System(tmp, domain_id, BAD_DURATION_S, extra=[("rogue", rogue)],
+                    sim_params={"wait_for_subscribers": wait})
+    try:
+        code = system.wait_simulator(timeout=150)
+    finally:
+        system.close()
+    return code, system
+
+
+def _bad_case(rogue_run, clean_in_process, segment: int, kind: str) -> None:
+    code, system = rogue_run
+    assert code == 0, "".join(system.sim_lines[-20:])
+    series = _read_independently(system.bag)
+    _, strain, _, _ = clean_in_process
+    assert series.strain.shape == strain.shape
+    worst = float(np.nanmax(np.abs(series.strain[:, 1:] - strain[:, 1:])))
+    assert worst <= 1e-9, f"max |run with bad commands - clean run| = {worst:.3e}"
+    last = _segment_statuses(series)
+    final = last[segment][-1]
+    assert int(final[f"rejected_{kind}"]) >= 10, final
+    assert int(final["rejected_commands"]) >= int(final[f"rejected_{kind}"])
+    assert final["last_rejection"].startswith(kind + ":"), final["last_rejection"]
+    assert int(final["command_timeouts"]) == 0 and final["failed"] == "false"
+    for k in range(1, 9):
+        if k not in BAD_SEGMENTS:
+            assert int(last[k][-1]["rejected_commands"]) == 0, (k, last[k][-1])
+    driver = _driver_statuses(series)[-1]
+    assert int(driver[f"rejected_{kind}"]) >= int(final[f"rejected_{kind}"])
+    assert driver["message"].startswith("finished") and driver["level"] == 1  # WARN: rejected
+
+
+def test_wrong_length_rejected(rogue_run, clean_in_process):
+    _bad_case(rogue_run, clean_in_process, 2, "length")
+
+
+def test_unknown_names_rejected(rogue_run, clean_in_process):
+    _bad_case(rogue_run, clean_in_process, 3, "names")
+
+
+def test_nan_inf_rejected(rogue_run, clean_in_process):
+    _bad_case(rogue_run, clean_in_process, 5, "nonfinite")
+
+
+def test_wrong_stamp_rejected_and_old_stamp_late(rogue_run, clean_in_process):
+    _bad_case(rogue_run, clean_in_process, 6, "stamp")
+    series = _read_independently(rogue_run[1].bag)
+    assert int(_segment_statuses(series)[6][-1]["late_commands"]) >= 5
+
+
+def test_command_beyond_limit_is_clamped(tmp_path, ros_domain_id, clean_in_process):
+    _, strain_free, actuation_free, _ = clean_in_process
+    max_force = 0.5 * float(np.abs(actuation_free[:, 1:, :3]).max())
+    max_moment = 0.5 * float(np.abs(actuation_free[:, 1:, 3:]).max())
+    _, strain_clamped, _, clamped = in_process(BAD_DURATION_S, (max_force, max_moment))
+    system = System(tmp_path, ros_domain_id, BAD_DURATION_S,
+                    sim_params={"max_force": max_force, "max_moment": max_moment})
+    try:
+        code = system.wait_simulator(timeout=150)
+    finally:
+        system.close()
+    assert code == 0, "".join(system.sim_lines[-20:])
+    series = _series(system.bag)
+    worst = float(np.abs(series.strain[:, 1:] - strain_clamped[:, 1:]).max())
+    assert worst <= 1e-9, f"max |distributed - clamped in-process| = {worst:.3e}"
+    # the clamp mattered: the unclamped run is far away
+    assert np.abs(strain_free[:, 1:] - strain_clamped[:, 1:]).max() > 1e3 * max(worst, 1e-12)
+    last = _segment_statuses(series)
+    assert sum(clamped.values()) > 0
+    for k in range(1, 9):
+        assert int(last[k][-1]["clamped_commands"]) == clamped[k], (k, last[k][-1], clamped)
+        assert int(last[k][-1]["rejected_commands"]) == 0
+    driver = _driver_statuses(series)[-1]
+    assert int(driver["clamped_commands"]) == sum(clamped.values())
+    assert float(driver["max_moment"]) == pytest.approx(max_moment, rel=1e-5)
+
+
+# ---- 3. the solver fails mid-run: a clear stop through the launcher ----------------------------
+def _processes_in_domain(domain_id: int) -> list[int]:
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if f"ROS_DOMAIN_ID={domain_id}".encode() in environ and \
+                b"ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in environ:
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"soft_arm" in cmd or b"cosserat_sim" in cmd or b"segment_controller" in cmd \
+                    or b"reference_gen" in cmd:
+                found.append(int(pid))
+    return found
+
+
+def test_solver_failure_stops_the_run_cleanly(tmp_path, ros_domain_id):
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [PYTHON, "-m", "soft_arm.launcher", "bending", "--N", str(N_NODES), "--duration", "3",
+         "--out", str(out), "--domain-id", str(ros_domain_id), "--no-figures",
+         "--sim-param", "test_tip_force:=[100.0, 0.0, 0.0]",
+         "--sim-param", "test_tip_force_from_s:=1.0"],
+        env=_env(ros_domain_id), capture_output=True, text=True, timeout=180)
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 1, text[-3000:]
+    assert "simulator exited with code 1" in text
+    sim_log = (out / "logs" / "simulator.log").read_text()
+    assert "solver error at step 10 (t = 1 s)" in sim_log, sim_log[-2000:]
+    # every process of the run is gone
+    assert _processes_in_domain(ros_domain_id) == []
+    # the bag is finalised: an independent reader opens it
+    from rosbags.highlevel import AnyReader
+
+    errors = []
+    stamps = set()
+    with AnyReader([out / "bag"]) as reader:
+        for conn, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/diagnostics":
+                errors += [st for st in msg.status if st.level == 2]
+            elif conn.topic == "/arm/segment_1/state":
+                stamps.add(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+    assert max(stamps) == 900_000_000  # the last step done: 9 (t = 0.9 s)
+    assert len(errors) == 1 and "step 10" in errors[0].message, [e.message for e in errors]
+    metrics = json.loads((out / "metrics.json").read_text())
+    stop = metrics["stopped_with_error"]
+    assert stop is not None and stop["name"] == "soft_arm/simulator"
+    assert int(stop["stopped_at_step"]) == 10 and float(stop["stopped_at_time_s"]) == 1.0
+    assert int(stop["step"]) == 9 and "solver error at step 10" in stop["message"]
+    # `soft-arm report` on the bag says the same
+    rep = subprocess.run([PYTHON, "-m", "soft_arm.cli", "report", str(out / "bag"), "--out",
+                          str(tmp_path / "again"), "--no-figures"], env=_env(ros_domain_id),
+                         capture_output=True, text=True, timeout=120)
+    assert rep.returncode == 0, rep.stderr[-2000:]
+    assert '"stopped_at_step": "10"' in rep.stdout
+
+
+# ---- the rogue publisher (this file run as a script) -------------------------------------------
+def rogue_main(argv: list[str]) -> int:
+    """Node ``rogue``: for each state sample of segment k, publishes one bad command of its kind
+    on ``/arm/segment_<k>/command``, stamped with the sample's stamp (so only the content is
+    wrong), except kind ``stamp``: a well-formed command stamped 5 samples ahead, then one off the
+    sample grid, then one two samples back (late), in turn. ``--rogue '2:length,3:names'``."""
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from arm_interface import wire
+    from arm_interface.ros_wire import qos_profile, stamp_ns, time_msg_from_ns
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--rogue", required=True)
+    args, ros_args = p.parse_known_args(argv)
+    plan = {int(k): kind for k, kind in (item.split(":") for item in args.rogue.split(","))}
+    rclpy.init(args=ros_args)
+    node = Node("rogue")
+    dt_ns = 100_000_000
+    pubs = {k: node.create_publisher(JointState, wire.command_topic(k), qos_profile("command"))
+            for k in plan}
+    sent = {k: 0 for k in plan}
+
+    def on_state(k: int, state: JointState) -> None:
+        nodes = sorted({int(n.split("/")[0]) for n in state.name})
+        msg = JointState()
+        msg.name = wire.actuation_names(nodes)
+        effort = np.full(6 * len(nodes), 1e-3)  # a large command, if it were ever applied
+        stamp = stamp_ns(state)
+        kind = plan[k]
+        if kind == "length":
+            effort = effort[:-1]
+        elif kind == "names":
+            msg.name = wire.actuation_names([j + 1000 for j in nodes])
+        elif kind == "nonfinite":
+            effort[1], effort[4] = math.nan, math.inf
+        elif kind == "stamp":
+            stamp += (5 * dt_ns, dt_ns // 3, -2 * dt_ns)[sent[k] % 3]
+        time_msg_from_ns(stamp, msg.header.stamp)
+        msg.effort = array.array("d", effort.tobytes())
+        pubs[k].publish(msg)
+        sent[k] += 1
+
+    for k in range(1, 9):  # every state topic: the simulator's start-up handshake waits for it
+        node.create_subscription(JointState, wire.state_topic(k),
+                                 (lambda m, k=k: on_state(k, m) if k in plan else None),
+                                 qos_profile("state"))
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(rogue_main(sys.argv[1:]))
