@@ -4,10 +4,12 @@ A bag is a directory holding ``metadata.yaml`` (rosbag2 format version 9, storag
 one ``<dir>_0.mcap`` file (profile ``ros2``, schemas ``ros2msg``, messages ``cdr``), as
 ``ros2 bag record -s mcap`` makes. ``ros2 bag``, Foxglove and the ``rosbags`` package read it.
 
-Crash safety: chunks are small (64 KiB) and the writer closes the current chunk and flushes the
-file at least every ``flush_interval`` (0.25 s), so a recorder killed with SIGKILL loses at most
-that much; ``metadata.yaml`` is written at open time and refreshed every ``metadata_interval``,
-so a killed bag is still recognisable. ``repair_bag`` rewrites a cut-off ``.mcap`` (no summary,
+Crash safety: the writer closes the current chunk and flushes the file at least every
+``flush_interval`` (0.25 s), so a recorder killed with SIGKILL loses at most that much. Chunks
+close at 1 MiB otherwise: the MCAP writer keeps one chunk index per chunk in memory until the
+summary is written, so small chunks made a long recording grow by about 0.9 MB per 1000 lockstep
+steps (64 KiB chunks). ``metadata.yaml`` is written at open time and refreshed every
+``metadata_interval``, so a killed bag is still recognisable. ``repair_bag`` rewrites a cut-off ``.mcap`` (no summary,
 truncated tail) into a complete one and regenerates ``metadata.yaml``.
 
 Schemas: the ``.msg`` text of the type, then for each (recursive) dependency a line of 80 ``=``,
@@ -279,7 +281,7 @@ class BagWriter:
         self,
         path: str | os.PathLike,
         *,
-        chunk_size: int = 64 * 1024,
+        chunk_size: int = 1024 * 1024,
         flush_interval: float = 0.25,
         metadata_interval: float = 1.0,
     ) -> None:
