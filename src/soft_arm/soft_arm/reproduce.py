@@ -99,7 +99,7 @@ def table(results: list[dict]) -> str:
             ok = "" if target is None or val is None else (" ✓" if val <= target else " ✗")
             lines.append(f"| {s.scenario} | {arm} | {s.actuation} | {label} | {gains_name(s)} "
                          f"| {comp} | "
-                         f"{val:.3g}{ok} | {paper} | {target if target else ''} | "
+                         f"{val:.4g}{ok} | {paper} | {target if target else ''} | "
                          f"{m['solver']['mean_iterations']:.2f} |")
     return "\n".join(lines)
 
