@@ -33,7 +33,6 @@ Run: ``python -m cosserat_sim.ros.replay_node --ros-args -p bag:=out/run1/bag``
 """
 from __future__ import annotations
 
-import re
 import sys
 import time as wallclock
 from dataclasses import dataclass, field
@@ -51,10 +50,10 @@ from std_msgs.msg import String
 from arm_interface import wire
 from arm_interface.ros_wire import WireError, qos_profile, stamp_ns, time_msg_from_ns, unpack_command, unpack_state
 from arm_interface.config import ParameterError
+from cosserat_sim.ros.startup import WaitList, missing_subscribers
 from reference_gen.ros import declare_typed, exit_on_config_error, make_executor, spin_until
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
-_CONTROLLER_NAME = re.compile(r"^(?:.*/)?segment_controller_([1-9][0-9]*)$")
 
 
 # ---- the recorded run (no rclpy node) ----------------------------------------------------------
@@ -198,7 +197,7 @@ class ReplayNode(Node):
         except (ValueError, OSError) as exc:  # exit 1 (the bag cannot be played), not 2
             raise RuntimeError(f"cannot play bag {p['bag']}: {exc}") from None
         self.segments = self.run.segments
-        self.wait = [str(x).strip() for x in p["wait_for_subscribers"] if str(x).strip()]
+        self.wait = WaitList.parse(p["wait_for_subscribers"], max(self.segments))
 
         self.clock_pub = self.create_publisher(Clock, wire.CLOCK_TOPIC, qos_profile("clock"))
         self.state_pubs = {k: self.create_publisher(JointState, wire.state_topic(k, self.ns), qos_profile("state"))
@@ -234,39 +233,12 @@ class ReplayNode(Node):
         self.get_logger().info(
             f"replaying {self.run.stamps.size} steps of {p['bag']} ({len(self.segments)} segments, "
             f"dt = {self.run.dt:g} s, {self.mode}); {sum(map(len, self.run.commands.values()))} recorded "
-            f"commands; waiting for {self.wait}")
+            f"commands; waiting for {self.wait.describe()}")
 
-    # ---- start-up: the simulator's rule (hardware_driver.md, start-up) ------------------------
-    @staticmethod
-    def _names(endpoints) -> set[str]:
-        return {e.node_name for e in endpoints} | {(e.node_namespace.rstrip("/") + "/" + e.node_name) for e in endpoints}
-
+    # ---- start-up: the shared driver rule (cosserat_sim.ros.startup) ------------------------
     def missing_subscribers(self) -> list[str]:
-        missing = []
-        for k in self.segments:
-            topic, ctopic = wire.state_topic(k, self.ns), wire.command_topic(k, self.ns)
-            subs = self.get_subscriptions_info_by_topic(topic)
-            pubs = self.get_publishers_info_by_topic(ctopic)
-            sub_names, needed = self._names(subs), 0
-            for name in self.wait:
-                m = _CONTROLLER_NAME.match(name)
-                if name == "controllers":
-                    needed += 1
-                    both = {(e.node_namespace, e.node_name) for e in subs} & {(e.node_namespace, e.node_name) for e in pubs}
-                    if not both or self.command_subs[k].get_publisher_count() < 1:
-                        missing.append(f"a controller subscribing {topic} and publishing {ctopic}")
-                elif m:
-                    if int(m.group(1)) == k:
-                        needed += 1
-                        if name.lstrip("/") not in {n.lstrip("/") for n in sub_names & self._names(pubs)}:
-                            missing.append(f"{name} on {topic} and {ctopic}")
-                else:
-                    needed += 1
-                    if name.lstrip("/") not in {n.lstrip("/") for n in sub_names}:
-                        missing.append(f"{name} on {topic}")
-            if self.state_pubs[k].get_subscription_count() < needed:
-                missing.append(f"{topic}: {self.state_pubs[k].get_subscription_count()} of {needed} matched")
-        return missing
+        return missing_subscribers(self, self.wait, self.segments, self.ns, self.state_pubs,
+                                   self.command_subs, self.clock_pub, self.diagnostics_pub)
 
     def _check_startup(self) -> None:
         now = wallclock.monotonic()

@@ -53,7 +53,6 @@ Progress goes to stdout, one line per ``progress_period_s``:
 from __future__ import annotations
 
 import json
-import re
 import sys
 import time as wallclock
 
@@ -72,6 +71,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from arm_interface import wire
 from arm_interface.ros_wire import WireError, pack_state, qos_profile, stamp_ns, time_msg, unpack_command
 from cosserat_sim.errors import SolverError
+from cosserat_sim.ros.startup import WaitList, missing_subscribers
 from cosserat_sim.simulator import RodSimulator
 from segment_controller.law import SegmentController
 from segment_controller.ros import declare_gain_parameters
@@ -86,7 +86,6 @@ from reference_gen.ros import (
 MODES = ("lockstep", "realtime")
 #: kinds of rejected commands, counted apart on /diagnostics as rejected_<kind>
 REJECTION_KINDS = ("length", "names", "nonfinite", "stamp")
-_CONTROLLER_NAME = re.compile(r"^(?:.*/)?(?:segment_controller_([1-9][0-9]*)|segment_([1-9][0-9]*)_controller)$")
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -135,20 +134,9 @@ class SimulatorNode(Node):
         self.segments = list(range(1, self.n_segments + 1))
         self.rows = {k: np.asarray(arm.segment_nodes(k)) for k in self.segments}
         self.node_tuples = {k: tuple(int(j) for j in self.rows[k]) for k in self.segments}
-        wait = self.declare_parameter("wait_for_subscribers", ["controllers", "recorder"]).value
-        self.wait_any_controller = False
-        self.wait_controllers: dict[int, str] = {}
-        self.wait_observers: list[str] = []
-        for name in (str(x).strip() for x in wait):
-            if not name:
-                continue
-            m = _CONTROLLER_NAME.match(name)
-            if name == "controllers":
-                self.wait_any_controller = True
-            elif m and 1 <= int(m.group(1) or m.group(2)) <= self.n_segments:
-                self.wait_controllers[int(m.group(1) or m.group(2))] = name
-            else:
-                self.wait_observers.append(name)
+        self.wait = WaitList.parse(
+            self.declare_parameter("wait_for_subscribers", ["controllers", "recorder"]).value,
+            self.n_segments)
 
         # ---- the plant -------------------------------------------------------------------
         self.sim = RodSimulator(arm)
@@ -233,7 +221,7 @@ class SimulatorNode(Node):
         self.get_logger().info(
             f"{self.scenario.name} on {arm.name} ({arm.actuation_model}), N = {arm.n_nodes}, "
             f"dt = {arm.dt} s, {self.n_steps} steps, {self.mode}; waiting for "
-            f"{sorted(self.wait_controllers.values()) + self.wait_observers}")
+            f"{self.wait.describe()}")
 
     def _declare_fault_parameters(self) -> None:
         """Actuator limits (max_force N, max_moment N m; 0 = none) and the test-only tip load."""
@@ -271,49 +259,11 @@ class SimulatorNode(Node):
         self.sim.set_actuation(self.offset, strain_gain, rate_gain)
 
     # ---- start-up: wait until every expected subscriber is matched ------------------------
-    @staticmethod
-    def _has(endpoints, name: str) -> bool:
-        for e in endpoints:
-            full = (e.node_namespace.rstrip("/") + "/" + e.node_name)
-            if e.node_name == name or full == name or full.lstrip("/") == name.lstrip("/"):
-                return True
-        return False
-
     def missing_subscribers(self) -> list[str]:
         """What is not matched yet (empty: ready for step 0)."""
-        missing: list[str] = []
-        ns = self.params.namespace
-        for k in self.segments:
-            topic, ctopic = wire.state_topic(k, ns), wire.command_topic(k, ns)
-            subs = self.get_subscriptions_info_by_topic(topic)
-            needed = len(self.wait_observers)
-            missing += [f"{name} on {topic}" for name in self.wait_observers
-                        if not self._has(subs, name)]
-            controller = self.wait_controllers.get(k)
-            if controller is not None or self.wait_any_controller:
-                needed += 1
-                pubs = self.get_publishers_info_by_topic(ctopic)
-                if controller is not None:
-                    if not (self._has(subs, controller) and self._has(pubs, controller)):
-                        missing.append(f"{controller} on {topic} and {ctopic}")
-                else:
-                    both = ({(e.node_namespace, e.node_name) for e in subs}
-                            & {(e.node_namespace, e.node_name) for e in pubs})
-                    if not both:
-                        missing.append(f"a controller subscribing {topic} and publishing {ctopic}")
-                if self.command_subs[k].get_publisher_count() < 1:
-                    missing.append(f"{ctopic}: no matched publisher")
-            if self.state_pubs[k].get_subscription_count() < needed:
-                missing.append(f"{topic}: {self.state_pubs[k].get_subscription_count()} of "
-                               f"{needed} subscriptions matched")
-        if self.wait_observers:
-            for pub, topic in ((self.clock_pub, wire.CLOCK_TOPIC),
-                               (self.diagnostics_pub, wire.DIAGNOSTICS_TOPIC)):
-                subs = self.get_subscriptions_info_by_topic(topic)
-                want = sum(1 for name in self.wait_observers if self._has(subs, name))
-                if pub.get_subscription_count() < want:
-                    missing.append(f"{topic}: observers not matched yet")
-        return missing
+        return missing_subscribers(self, self.wait, self.segments, self.params.namespace,
+                                   self.state_pubs, self.command_subs, self.clock_pub,
+                                   self.diagnostics_pub)
 
     def _check_startup(self) -> None:
         if self.started:
