@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from segment_controller.law import GAIN_PRESETS, ControlGains
-from soft_arm.experiment import RunSettings, run, run_main
+from soft_arm.experiment import RunSettings, run
+from soft_arm.run_cli import run_main
 from soft_arm.metrics import nrmse
 
 SHORT = dict(scenario="bending", arm="hydrogel", n_nodes=40, duration=20.0)

@@ -24,8 +24,8 @@ class Command:
 
 COMMANDS: dict[str, Command] = {
     "bench": Command("soft_arm.bench", "main", "benchmark figures of the rod core and the loop"),
-    "run": Command("soft_arm.experiment", "run_main", "run one closed-loop experiment"),
-    "reproduce": Command("soft_arm.experiment", "reproduce_main",
+    "run": Command("soft_arm.run_cli", "run_main", "run one closed-loop experiment"),
+    "reproduce": Command("soft_arm.run_cli", "reproduce_main",
                          "reproduce the paper's scenarios and figures"),
     "launch": Command("soft_arm.launcher", "main", "start the ROS 2 nodes of a scenario"),
     "report": Command("soft_arm.report", "main", "summarize a finished run or a recorded bag"),

@@ -29,6 +29,9 @@ from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS, ControlGains, Se
 from .metrics import nrmse, nrmse_by_segment
 
 TIMINGS: tuple[str, ...] = ("implicit", "sampled")
+#: rest: the arm hangs in passive static equilibrium (gravity, zero actuation) at t_0, as hardware
+#: starts; reference: the paper's start, held on the t_0 reference (in-process only)
+INITIAL_CONDITIONS: tuple[str, ...] = ("rest", "reference")
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,8 @@ class RunSettings:
     fail_segment: int | None = None  #: a segment whose actuator is dead (zero actuation)
     gains: ControlGains = field(default_factory=lambda: GAIN_PRESETS[DEFAULT_GAINS])
     amplitude_scale: float | None = None  #: None: the scenario's own (silicone x10)
+    initial: str = "rest"  #: one of INITIAL_CONDITIONS
+    settling_time: float | None = None  #: s skipped by the scored metrics; None: the default
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -53,6 +58,11 @@ class RunSettings:
             raise ValueError(f"unknown timing {self.timing!r}; expected one of {TIMINGS}")
         if self.duration is not None and not self.duration > 0:
             raise ValueError(f"duration must be > 0 s, got {self.duration}")
+        if self.initial not in INITIAL_CONDITIONS:
+            raise ValueError(f"unknown initial condition {self.initial!r}; expected one of "
+                             f"{INITIAL_CONDITIONS}")
+        if self.settling_time is not None and not self.settling_time >= 0:
+            raise ValueError(f"settling_time must be >= 0 s, got {self.settling_time}")
 
 
 @dataclass
@@ -243,69 +253,3 @@ def _progress(total: int, desc: str):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, leave=False)
-
-
-# ---------------------------------------------------------------- command line
-def _run_parser():
-    import argparse
-
-    p = argparse.ArgumentParser(prog="soft-arm run", description="Run one closed-loop scenario "
-                                "in-process and write metrics.json, timeseries.npz and figures.")
-    p.add_argument("scenario", choices=SCENARIOS)
-    p.add_argument("--arm", default="hydrogel", help="preset name or arm YAML (default hydrogel)")
-    p.add_argument("--actuation", default="active_stress",
-                   choices=("active_stress", "distributed_load"))
-    p.add_argument("--timing", default="sampled", choices=TIMINGS)
-    p.add_argument("--N", dest="n_nodes", type=int, default=None, help="spatial nodes")
-    p.add_argument("--dt", type=float, default=None, help="time step, s")
-    p.add_argument("--duration", type=float, default=None, help="s (default: the scenario's)")
-    p.add_argument("--fail-segment", type=int, default=None, help="segment with a dead actuator")
-    p.add_argument("--gains", default=DEFAULT_GAINS, choices=sorted(GAIN_PRESETS),
-                   help=f"gain preset (default {DEFAULT_GAINS}; 'paper' is eq. 11 with p = v = 1)")
-    p.add_argument("--p", type=float, default=None, help="override p1 = p2")
-    p.add_argument("--v", type=float, default=None, help="override v1 = v2")
-    p.add_argument("--i", type=float, default=None, help="override the integral gains i1 = i2, 1/s")
-    p.add_argument("--amplitude-scale", type=float, default=None)
-    p.add_argument("--out", type=Path, default=Path("out/run"))
-    p.add_argument("--no-figures", action="store_true")
-    return p
-
-
-def run_main(argv: list[str] | None = None) -> int:
-    args = _run_parser().parse_args(argv)
-    args.n_nodes = args.n_nodes or None  # --N 0: the preset's, as `soft-arm launch`
-    from reference_gen.ros import RunParameters, exit_on_config_error, run_scenario
-    from segment_controller.ros import check_gains
-
-    overrides = {}
-    for flag, keys in (("p", ("p1", "p2")), ("v", ("v1", "v2")), ("i", ("i1", "i2"))):
-        if getattr(args, flag) is not None:
-            overrides.update({k: getattr(args, flag) for k in keys})
-    # the nodes' checks (one line naming the key, exit 2) before anything runs
-    gains = exit_on_config_error("soft-arm run", lambda: check_gains(args.gains, overrides))
-    exit_on_config_error("soft-arm run", lambda: run_scenario(RunParameters(
-        arm=args.arm, scenario=args.scenario, actuation=args.actuation,
-        n_nodes=args.n_nodes or 0, dt=args.dt or 0.0,
-        amplitude_scale=args.amplitude_scale or 0.0)))
-    settings = RunSettings(scenario=args.scenario, arm=args.arm, actuation=args.actuation,
-                           timing=args.timing, n_nodes=args.n_nodes, dt=args.dt,
-                           duration=args.duration, fail_segment=args.fail_segment, gains=gains,
-                           amplitude_scale=args.amplitude_scale)
-    result = run(settings, progress=True)
-    result.save(args.out)
-    if not args.no_figures:
-        from .figures import write_figures
-
-        write_figures(result.time, result.strain, result.reference, result.actuation,
-                      result.positions, result.arm, settings.scenario, args.out)
-    m = result.metrics()
-    print(json.dumps({"nrmse_percent": m["nrmse_percent"], "solver": m["solver"],
-                      "steps_per_s": m["steps_per_s"]}, indent=2))
-    print(f"wrote {args.out}/metrics.json, timeseries.npz" + ("" if args.no_figures else ", *.png"))
-    return 0
-
-
-def reproduce_main(argv: list[str] | None = None) -> int:
-    from .reproduce import main
-
-    return main(argv)

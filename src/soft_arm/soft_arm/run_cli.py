@@ -1,0 +1,82 @@
+"""`soft-arm run` and `soft-arm reproduce`: the command lines of the in-process loop
+(soft_arm.experiment). Argument checks happen here, before anything is simulated."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from reference_gen.scenarios import SCENARIOS
+from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS
+
+from .experiment import INITIAL_CONDITIONS, TIMINGS, RunSettings, run
+
+
+def _run_parser():
+    import argparse
+
+    p = argparse.ArgumentParser(prog="soft-arm run", description="Run one closed-loop scenario "
+                                "in-process and write metrics.json, timeseries.npz and figures.")
+    p.add_argument("scenario", choices=SCENARIOS)
+    p.add_argument("--arm", default="hydrogel", help="preset name or arm YAML (default hydrogel)")
+    p.add_argument("--actuation", default="active_stress",
+                   choices=("active_stress", "distributed_load"))
+    p.add_argument("--timing", default="sampled", choices=TIMINGS)
+    p.add_argument("--N", dest="n_nodes", type=int, default=None, help="spatial nodes")
+    p.add_argument("--dt", type=float, default=None, help="time step, s")
+    p.add_argument("--duration", type=float, default=None, help="s (default: the scenario's)")
+    p.add_argument("--fail-segment", type=int, default=None, help="segment with a dead actuator")
+    p.add_argument("--gains", default=DEFAULT_GAINS, choices=sorted(GAIN_PRESETS),
+                   help=f"gain preset (default {DEFAULT_GAINS}; 'paper' is eq. 11 with p = v = 1)")
+    p.add_argument("--p", type=float, default=None, help="override p1 = p2")
+    p.add_argument("--v", type=float, default=None, help="override v1 = v2")
+    p.add_argument("--i", type=float, default=None, help="override the integral gains i1 = i2, 1/s")
+    p.add_argument("--amplitude-scale", type=float, default=None)
+    p.add_argument("--initial", default="rest", choices=INITIAL_CONDITIONS,
+                   help="rest (default): passive equilibrium, as hardware starts; reference: the "
+                        "paper's start on the t_0 reference")
+    p.add_argument("--settling-time", type=float, default=None,
+                   help="s skipped by the scored NRMSE (default: the scenario's settling time)")
+    p.add_argument("--out", type=Path, default=Path("out/run"))
+    p.add_argument("--no-figures", action="store_true")
+    return p
+
+
+def run_main(argv: list[str] | None = None) -> int:
+    args = _run_parser().parse_args(argv)
+    args.n_nodes = args.n_nodes or None  # --N 0: the preset's, as `soft-arm launch`
+    from reference_gen.ros import RunParameters, exit_on_config_error, run_scenario
+    from segment_controller.ros import check_gains
+
+    overrides = {}
+    for flag, keys in (("p", ("p1", "p2")), ("v", ("v1", "v2")), ("i", ("i1", "i2"))):
+        if getattr(args, flag) is not None:
+            overrides.update({k: getattr(args, flag) for k in keys})
+    # the nodes' checks (one line naming the key, exit 2) before anything runs
+    gains = exit_on_config_error("soft-arm run", lambda: check_gains(args.gains, overrides))
+    exit_on_config_error("soft-arm run", lambda: run_scenario(RunParameters(
+        arm=args.arm, scenario=args.scenario, actuation=args.actuation,
+        n_nodes=args.n_nodes or 0, dt=args.dt or 0.0,
+        amplitude_scale=args.amplitude_scale or 0.0)))
+    settings = RunSettings(scenario=args.scenario, arm=args.arm, actuation=args.actuation,
+                           timing=args.timing, n_nodes=args.n_nodes, dt=args.dt,
+                           duration=args.duration, fail_segment=args.fail_segment, gains=gains,
+                           amplitude_scale=args.amplitude_scale, initial=args.initial,
+                           settling_time=args.settling_time)
+    result = run(settings, progress=True)
+    result.save(args.out)
+    if not args.no_figures:
+        from .figures import write_figures
+
+        write_figures(result.time, result.strain, result.reference, result.actuation,
+                      result.positions, result.arm, settings.scenario, args.out)
+    m = result.metrics()
+    print(json.dumps({"nrmse_percent": m["nrmse_percent"], "solver": m["solver"],
+                      "steps_per_s": m["steps_per_s"]}, indent=2))
+    print(f"wrote {args.out}/metrics.json, timeseries.npz" + ("" if args.no_figures else ", *.png"))
+    return 0
+
+
+def reproduce_main(argv: list[str] | None = None) -> int:
+    from .reproduce import main
+
+    return main(argv)
