@@ -42,10 +42,10 @@ class Loop:
             rows = list(ctl.nodes)
             own_now, own_next = now.select(ctl.nodes), nxt.select(ctl.nodes)
             if self.timing == "implicit":
-                offset[rows], strain_gain[rows], rate_gain[rows] = ctl.affine_law(own_next)
+                offset[rows], strain_gain[rows], rate_gain[rows] = ctl.affine_law(
+                    own_next, strain_now=x[rows], reference_now=own_now)
             else:
                 offset[rows] = ctl.command(x[rows], xt[rows], own_now, own_next)
-        self.sim.set_area_scale(nxt.area_scale)
         if self.timing == "implicit":
             self.sim.set_actuation(offset, strain_gain, rate_gain)
         else:
@@ -53,16 +53,22 @@ class Loop:
 
     def start(self, reference: SegmentReference) -> None:
         """Equilibrium on the reference at t_0, at rest (the controllers' history starts there
-        too): the law evaluated at the reference strain itself, then a static solve."""
+        too): the law evaluated at the reference strain itself (whose sections are the plant's
+        at that equilibrium), then a static solve (the plant's sections follow its own stretch)."""
         if self.timing == "implicit":
-            self.actuate(reference, reference)
+            shape = (self.arm.n_nodes + 1, 6)
+            offset, strain_gain, rate_gain = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+            for ctl in self.controllers:
+                rows = list(ctl.nodes)
+                offset[rows], strain_gain[rows], rate_gain[rows] = ctl.affine_law(
+                    reference.select(ctl.nodes))
+            self.sim.set_actuation(offset, strain_gain, rate_gain)
         else:
             offset = np.zeros((self.arm.n_nodes + 1, 6))
             for ctl in self.controllers:
                 own = reference.select(ctl.nodes)
                 offset[list(ctl.nodes)] = ctl.command(own.strain, np.zeros_like(own.strain),
                                                       own, own)
-            self.sim.set_area_scale(reference.area_scale)
             self.sim.set_actuation(offset)
         report = self.sim.solve_static()
         assert report.status.name == "CONVERGED"
@@ -147,10 +153,11 @@ def test_feedforward_only_holds_a_constant_reference_exactly(timing):
 @pytest.mark.parametrize("timing", ["implicit", "sampled"])
 def test_feedforward_tracks_fast_shear_with_bdf_consistent_rates(timing):
     """Shear (omega dt = 2.2), feedforward only: the law's BDF reference rates match the plant's
-    damping exactly, so only inertia, drag and the buoyant weight are left (measured 0.005 % /
-    0.006 % NRMSE, vx / vy, both timings). Measured for contrast, not asserted: analytic rates
-    give 35 % (they differ from the BDF rate by order one at omega dt = 2.2), and the reference
-    fed one step late gives 64 %."""
+    damping exactly, so only inertia, drag and the buoyant weight are left (measured 0.318 % /
+    0.320 % NRMSE, vx / vy, both timings, with the mass conserved at rho A0 per reference length:
+    0.005 % when the plant wrongly lost mass with its area). Measured for contrast, not asserted:
+    analytic rates give 35 % (they differ from the BDF rate by order one at omega dt = 2.2), and
+    the reference fed one step late gives 64 %."""
     result = run_scenario("shear", timing, ControlGains(p1=0, v1=0, p2=0, v2=0), 3.0)
     assert set(result) == {"vx", "vy"}
-    assert result["vx"].mean_percent < 0.1 and result["vy"].mean_percent < 0.1
+    assert result["vx"].mean_percent < 0.5 and result["vy"].mean_percent < 0.5

@@ -29,13 +29,16 @@ def hydrogel(**changes) -> ArmDescription:
 
 
 def by_hand_matrices(radius: np.ndarray, area_scale: np.ndarray, material: Material, tau: float):
-    """Kse, Kbt, Bse, Bbt (n, 6 stacked) from the textbook formulas, independently of the code."""
+    """Kse, Kbt, Bse, Bbt (n, 6 stacked) from the textbook formulas, independently of the code,
+    and M per unit *reference* length: an incompressible section keeps its mass rho A0 and carries
+    it at the squared radius of gyration of the thinned section (I / A, which scales with A)."""
     A = math.pi * radius**2 * area_scale
     I = math.pi * radius**4 / 4 * area_scale**2
     E, nu, a = material.youngs_modulus, material.poisson_ratio, material.shear_coefficient
     G = E / (2 * (1 + nu))
     K = np.stack([a * G * A, a * G * A, E * A, E * I, E * I, G * 2 * I], axis=1)
-    M = material.density * np.stack([A, A, A, I, I, 2 * I], axis=1)
+    A0 = math.pi * radius**2
+    M = material.density * np.stack([A0, A0, A0, I * A0 / A, I * A0 / A, 2 * I * A0 / A], axis=1)
     return K, tau * K, M
 
 
@@ -74,27 +77,35 @@ def test_gains_follow_the_segments_own_sections():
 
 
 def test_controller_ignores_everything_outside_its_segment():
-    """Two arms that differ outside segment 4's own description (tip mass, gravity): the segment
-    controllers give identical outputs. A third arm with another taper changes them. (A linear
-    taper fixes every radius once two are fixed, so "another radius elsewhere" is tested per
-    node in test_each_node_uses_only_its_own_section.)"""
-    arm_a = hydrogel()
-    arm_b = hydrogel(tip_mass=0.01, environment=Environment(gravity=(9.81, 0.0, 0.0)))
-    arm_c = hydrogel(tip_radius=0.001)
-    seg_a, seg_b, seg_c = arm_a.segment(4), arm_b.segment(4), arm_c.segment(4)
-    assert seg_a == seg_b and seg_a.radius != seg_c.radius
-    gains = ControlGains()
-    scenario = get_scenario("bending", arm_a)
+    """Segment 4's sampled command equals eq. 11 evaluated by hand from segment 4's own sections
+    only (radii of the linear taper at s_j = j L / N, the material, tau, the measured stretch's
+    area A0 / |v|): for the hydrogel arm,
+    for an arm that differs only outside the segment (tip mass, gravity sideways), and for an arm
+    with another taper (other radii, another command)."""
+    gains = ControlGains(p1=0.7, v1=0.3, p2=1.1, v2=0.9)
+    p, v = gains.proportional, gains.derivative
+    scenario = get_scenario("bending", hydrogel())
+    x, xt = random_state(10, 1)
     out = []
-    for seg in (seg_a, seg_b, seg_c):
-        ctl = SegmentController(seg, gains, timing="sampled")
-        x, xt = random_state(10, 1)
+    for arm in (hydrogel(), hydrogel(tip_mass=0.01, environment=Environment(gravity=(9.81, 0, 0))),
+                hydrogel(tip_radius=0.001)):
+        per = arm.n_nodes // arm.n_segments
+        j = np.arange(3 * per + 1, 4 * per + 1)
+        radius = arm.base_radius + (arm.tip_radius - arm.base_radius) * j / arm.n_nodes
+        ctl = SegmentController(arm.segment(4), gains, "sampled", "analytic")
         cmds = []
         for i in range(5):
-            cmds.append(ctl.command(x, xt, scenario.segment_reference(4, i * 0.1),
-                                    scenario.segment_reference(4, (i + 1) * 0.1)))
+            now, nxt = scenario.segment_reference(4, i * 0.1), scenario.segment_reference(4, (i + 1) * 0.1)
+            # the sections of the measured stretch: incompressible, A / A0 = 1 / |v|
+            K, B, _ = by_hand_matrices(radius, 1.0 / np.sqrt((x[:, :3] ** 2).sum(axis=1)),
+                                       arm.material, 0.8)
+            want = (K * (nxt.strain - X_STAR) + B * nxt.strain_rate
+                    + p * K * (now.strain - x) + v * B * (now.strain_rate - xt))
+            cmd = ctl.command(x, xt, now, nxt)
+            # per component: the moments are small differences of large terms
+            assert np.all(np.abs(cmd - want) <= 1e-12 * np.abs(want).max(axis=0)), i
+            cmds.append(cmd)
         out.append(np.array(cmds))
-    np.testing.assert_array_equal(out[0], out[1])
     assert np.abs(out[0] - out[2]).max() > 1e-3 * np.abs(out[0]).max()
 
 
@@ -118,18 +129,28 @@ def test_each_node_uses_only_its_own_section():
 
 def test_gains_scale_with_area_and_area_squared():
     seg = hydrogel().segment(5)
-    ctl = SegmentController(seg, ControlGains(p1=0.5, v1=0.5, p2=0.5, v2=0.5, km1=1, km2=1),
+    ctl = SegmentController(seg, ControlGains(p1=0.5, v1=0.5, p2=0.5, v2=0.5),
                             "implicit", reference_rate="analytic")
     nodes = seg.nodes
     rng = np.random.default_rng(3)
     strain, rate, accel = (X_STAR + rng.standard_normal((10, 6)), rng.standard_normal((10, 6)),
                            rng.standard_normal((10, 6)))
-    base = ctl.affine_law(reference_at(nodes, 0.0, strain, rate, accel, np.ones(10)))
+    ref = reference_at(nodes, 0.0, strain, rate, accel, np.ones(10))
+    # the sections come from the *measured* stretch: |v| = 1, then |v| = 1/scale
+    measured = np.tile(X_STAR, (10, 1))
+    base = ctl.affine_law(ref, strain_now=measured, reference_now=ref)
     scale = np.linspace(0.5, 2.0, 10)
-    scaled = ctl.affine_law(reference_at(nodes, 0.0, strain, rate, accel, scale))
+    stretched = measured.copy()
+    stretched[:, 2] = 1.0 / scale
+    ctl = SegmentController(seg, ctl.gains, "implicit", reference_rate="analytic")
+    scaled = ctl.affine_law(ref, strain_now=stretched, reference_now=ref)
     factor = np.hstack([np.repeat(scale[:, None], 3, 1), np.repeat(scale[:, None] ** 2, 3, 1)])
     for b, s in zip(base, scaled):
         np.testing.assert_allclose(s, factor * b, rtol=1e-12)
+    # the mass is conserved (rho A0), the rotary inertia scales with A (not A^2)
+    inertia, inertia0 = ctl.matrices(scale).inertia, ctl.matrices(1.0).inertia
+    np.testing.assert_allclose(inertia[:, :3], inertia0[:, :3], rtol=1e-14)
+    np.testing.assert_allclose(inertia[:, 3:], scale[:, None] * inertia0[:, 3:], rtol=1e-14)
 
 
 def test_affine_law_and_command_agree():
@@ -141,14 +162,15 @@ def test_affine_law_and_command_agree():
     # same reference for now and next: command = offset - P x - D x_t
     for rate_mode in ("bdf", "analytic"):
         ref = scenario.segment_reference(6, 2.0)
-        offset, P, D = SegmentController(seg, gains, "implicit", rate_mode).affine_law(ref)
+        offset, P, D = SegmentController(seg, gains, "implicit", rate_mode).affine_law(
+            ref, strain_now=x, reference_now=ref)
         cmd = SegmentController(seg, gains, "sampled", rate_mode).command(x, xt, ref, ref)
         np.testing.assert_allclose(cmd, offset - P * x - D * xt, rtol=1e-12, atol=1e-15)
     # now != next: feedforward from next, PD on the error at now (analytic rates: by hand)
     ref_now, ref_next = scenario.segment_reference(6, 2.0), scenario.segment_reference(6, 2.1)
     ctl = SegmentController(seg, gains, "sampled", "analytic")
     cmd = ctl.command(x, xt, ref_now, ref_next)
-    m = ctl.matrices(ref_next.area_scale)
+    m = ctl.matrices(1.0 / np.linalg.norm(x[:, :3], axis=1))  # the measured stretch's sections
     want = (m.stiffness * (ref_next.strain - X_STAR) + m.damping * ref_next.strain_rate
             + m.acceleration * ref_next.strain_accel
             + m.proportional * (ref_now.strain - x) + m.derivative * (ref_now.strain_rate - xt))
@@ -188,17 +210,26 @@ def test_feedforward_only(model):
     if model == "active_stress":
         np.testing.assert_allclose(offset, K * (ref.strain - X_STAR) + B * ref.strain_rate,
                                    rtol=1e-13)
-        # the inverse constitutive law: at x = xbar the internal force R^T n vanishes
-        internal = K * (ref.strain - X_STAR) + B * ref.strain_rate - offset
-        assert np.abs(internal).max() <= 1e-12 * np.abs(offset).max()
+        # feedback vanishes on the reference: with p = v = 1 the command at x = xbar is the
+        # feedforward alone, which holds the reference (zero internal stress)
+        pd = SegmentController(seg, ControlGains(), "sampled", "analytic")
+        np.testing.assert_allclose(pd.command(ref.strain, ref.strain_rate, ref, ref), offset,
+                                   rtol=1e-12, atol=1e-14 * np.abs(offset).max())
+        dx = np.zeros_like(ref.strain)
+        dx[:, 3:] = 0.01  # curvature only: the measured stretch, hence the sections, unchanged
+        off = pd.command(ref.strain + dx, ref.strain_rate, ref, ref) - offset
+        np.testing.assert_allclose(off[:, 3:], -K[:, 3:] * dx[:, 3:], rtol=1e-9)  # Kp = K
+        assert np.abs(off[:, :3]).max() <= 1e-14 * np.abs(offset).max()
         assert np.abs(offset[:, 2]).max() > 0
     else:
         np.testing.assert_array_equal(offset, 0.0)  # eq. 10 has no feedforward with km = 0
     sampled = SegmentController(seg, ControlGains(p1=0, v1=0, p2=0, v2=0), "sampled", "analytic")
     x, xt = random_state(10, 5)
     nxt = scenario.segment_reference(7, 33.1)
+    bent = x.copy()
+    bent[:, 3:] *= 2.0  # another state with the same measured stretch (same sections)
     np.testing.assert_allclose(sampled.command(x, xt, ref, nxt),
-                               sampled.command(2 * x, -xt, ref, nxt), rtol=0, atol=0)
+                               sampled.command(bent, -xt, ref, nxt), rtol=0, atol=0)
 
 
 def test_distributed_load_is_the_paper_literal_law():
@@ -250,7 +281,7 @@ def test_bdf_rate_is_the_recursion_on_consecutive_samples():
         rate_now = rate
         rate = c.c0 * nxt.strain + c.c1 * prev + c.c2 * prev2 + c.d1 * rate
         prev2, prev = prev, nxt.strain
-        m = ctl.matrices(nxt.area_scale)
+        m = ctl.matrices(1.0 / np.linalg.norm(x[:, :3], axis=1))  # the measured stretch's
         want = (m.stiffness * (nxt.strain - X_STAR) + m.damping * rate
                 + m.proportional * (now.strain - x) + m.derivative * (rate_now - xt))
         np.testing.assert_allclose(cmd, want, rtol=1e-11)

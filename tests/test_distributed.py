@@ -174,8 +174,10 @@ def test_distributed_lockstep_equals_in_process(lockstep_run):
     assert proc.returncode == 0
     from soft_arm.experiment import RunSettings, run
 
+    # both start at rest: zero actuation, passive static equilibrium (the plant knows no
+    # reference to start on)
     result = run(RunSettings(scenario=SCENARIO, arm="hydrogel", timing="sampled",
-                             duration=DURATION_S))
+                             duration=DURATION_S, initial="rest"))
     states, _ = read_bag(out / "bag")
     per = result.arm.nodes_per_segment
     worst = 0.0
@@ -229,7 +231,51 @@ def test_realtime_mode_is_paced_and_records_every_step(tmp_path, ros_domain_id):
 
 def test_bad_scenario_fails_loudly(ros_domain_id):
     proc = subprocess.run(
-        [PYTHON, "-m", "cosserat_sim.ros.simulator_node", "--ros-args", "-p", "scenario:=nope"],
+        [PYTHON, "-m", "reference_gen.ros.reference_node", "--ros-args", "-p", "scenario:=nope"],
         env=_env(ros_domain_id), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "unknown scenario 'nope'" in proc.stderr
+
+
+def test_simulator_without_a_step_count_fails_loudly(ros_domain_id):
+    """The plant does not know the scenario, so it cannot take the scenario's duration."""
+    proc = subprocess.run(
+        [PYTHON, "-m", "cosserat_sim.ros.simulator_node", "--ros-args", "-p", "arm:=hydrogel"],
+        env=_env(ros_domain_id), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "'duration'" in proc.stderr.strip().splitlines()[-1]
+
+
+def test_description_and_scenario_topics_split(lockstep_run):
+    """/arm/description (the plant's) names no scenario; /arm/scenario (the reference node's)
+    carries what a report needs to rebuild the reference."""
+    import json
+
+    proc, out, _ = lockstep_run
+    assert proc.returncode == 0
+    texts = {}
+    with AnyReader([out / "bag"]) as reader:
+        for conn, _t, raw in reader.messages():
+            if conn.topic in ("/arm/description", "/arm/scenario"):
+                texts[conn.topic] = json.loads(reader.deserialize(raw, conn.msgtype).data)
+    plant, scenario = texts["/arm/description"], texts["/arm/scenario"]
+    assert "scenario" not in plant and "amplitude_scale" not in plant, plant
+    assert plant["n_steps"] == int(round(DURATION_S / 0.1))
+    assert scenario["scenario"] == SCENARIO and scenario["duration"] == DURATION_S
+    assert scenario["n_steps"] == plant["n_steps"] and scenario["amplitude_scale"] > 0
+
+
+def test_backbone_has_every_pose_at_every_sample(lockstep_run):
+    proc, out, _ = lockstep_run
+    assert proc.returncode == 0
+    stamps = []
+    with AnyReader([out / "bag"]) as reader:
+        for conn, _t, raw in reader.messages():
+            if conn.topic == wire.backbone_topic():
+                msg = reader.deserialize(raw, conn.msgtype)
+                assert len(msg.poses) == 80 + 1
+                q = msg.poses[-1].orientation
+                assert abs(q.w ** 2 + q.x ** 2 + q.y ** 2 + q.z ** 2 - 1.0) < 1e-9
+                stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+    n_steps = int(round(DURATION_S / 0.1))
+    assert sorted(stamps) == [wire.seconds_to_nanoseconds(i * 0.1) for i in range(n_steps + 1)]

@@ -69,6 +69,15 @@ def test_metrics_match_an_independent_nrmse(tmp_path):
     rng = ref[:, :, c].max(0) - ref[:, :, c].min(0)
     keep = rng > 0
     want = np.mean(np.sqrt(np.mean((s[:, :, c] - ref[:, :, c]) ** 2, 0))[keep] / rng[keep]) * 100
+    assert m["nrmse_percent_whole_run"]["uy"] == pytest.approx(want, rel=1e-12)
+    # the scored figure skips the declared settling time (a sixth of this 5 s run from rest)
+    settle = m["settings"]["settling_time_s"]
+    assert settle == pytest.approx(5.0 / 6.0)
+    late = data["time"][1:] >= settle - 1e-9
+    s, ref = s[late], ref[late]
+    rng = ref[:, :, c].max(0) - ref[:, :, c].min(0)
+    keep = rng > 0
+    want = np.mean(np.sqrt(np.mean((s[:, :, c] - ref[:, :, c]) ** 2, 0))[keep] / rng[keep]) * 100
     assert m["nrmse_percent"]["uy"] == pytest.approx(want, rel=1e-12)
     assert set(m["nrmse_percent_per_node"]["uy"]) == {str(j) for j in np.nonzero(keep)[0] + 1}
     assert m["settings"]["n_nodes"] == 40 and m["solver"]["steps"] == 50

@@ -13,8 +13,10 @@ from arm_interface.ros_wire import pack_command, pack_reference, pack_state  # n
 from cosserat_sim.ros.bag_writer import BagWriter  # noqa: E402
 from soft_arm.report import main as report_main  # noqa: E402
 from soft_arm.report import metrics_from_series, read_series  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
 
 N_SEG, PER_SEG, T, DT = 2, 3, 40, 0.1
+DESCRIPTION = "/arm/description"
 
 
 def known_run():
@@ -29,9 +31,17 @@ def known_run():
     return times, nodes, reference, reference + error
 
 
+def description(n_steps: int = T - 1) -> String:
+    return String(data=json.dumps({"arm": "hydrogel", "scenario": "bending", "n_steps": n_steps,
+                                   "dt": DT, "n_nodes": N_SEG * PER_SEG, "n_segments": N_SEG,
+                                   "actuation_model": "active_stress"}))
+
+
 def write_bag(path, malformed: bool):
     times, nodes, reference, strain = known_run()
     with BagWriter(path) as bag:
+        bag.add_topic(DESCRIPTION, "std_msgs/msg/String")
+        bag.write_message(DESCRIPTION, description(), 0)
         for k in range(1, N_SEG + 1):
             bag.add_topic(wire.state_topic(k), wire.STATE_TYPE)
             bag.add_topic(wire.command_topic(k), wire.COMMAND_TYPE)
@@ -78,11 +88,17 @@ def test_report_command_writes_metrics(tmp_path, capsys):
     assert report_main([str(tmp_path / "bag"), "--out", str(tmp_path / "rep"), "--no-figures"]) == 0
     m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert "ux" in m["nrmse_percent"]
-    assert "nrmse_percent" in capsys.readouterr().out
+    assert m["complete"] is True and m["missing"] == []
+    assert m["completeness"]["topics"]["/arm/segment_2/state"] == {
+        "expected": T, "recorded": T, "missing": 0, "explained_by_zero_actuation_steps": 0,
+        "first_missing_s": None}
+    assert m["completeness"]["topics"]["/arm/segment_1/command"]["expected"] == T - 1
+    out = capsys.readouterr()
+    assert "nrmse_percent" in out.out and out.err == ""
 
 
 def test_report_on_a_directory_without_states_fails_clearly(tmp_path):
     with BagWriter(tmp_path / "empty") as bag:
         bag.add_topic(wire.CLOCK_TOPIC, wire.CLOCK_TYPE)
-    with pytest.raises(ValueError, match="no state messages"):
+    with pytest.raises(ValueError, match="no well-formed state message"):
         read_series(tmp_path / "empty")

@@ -195,23 +195,72 @@ def test_bad_shapes_are_rejected_clearly():
         sim.set_actuation(np.zeros((11, 6)), np.zeros((11, 3)))
     with pytest.raises(InputError):
         sim.set_tip_load(np.zeros(2), np.zeros(3))
-    with pytest.raises(InputError, match="> 0"):
-        sim.set_area_scale(np.zeros(11))
+    with pytest.raises(InputError, match="actuation_profile"):
+        RodSimulator(hydrogel_arm(), actuation_profile="smeared")
     with pytest.raises(InputError):
         RodSimulator(hydrogel_arm(), tolerance=0.0)
 
 
-def test_area_scale_changes_the_sections():
-    arm = hydrogel_arm().replace(environment=Environment(gravity=(0.0, -9.81, 0.0)))
-    sag = []
-    for scale in (1.0, 2.0):
+def test_cross_section_follows_the_plants_own_stretch():
+    """A uniform bar under a tip tension P, no gravity: incompressible, A = A0/vz, so the static
+    stretch solves E A0 (vz - 1)/vz = P, i.e. vz = 1/(1 - P/(E A0)) (the section thins as it
+    stretches, which a constant A0 would miss: vz = 1 + P/(E A0))."""
+    arm = ArmDescription(name="bar", length=0.045, base_radius=3e-3, tip_radius=3e-3,
+                         material=HYDROGEL, environment=Environment(gravity=(0.0, 0.0, 0.0)),
+                         n_nodes=16, n_segments=8)
+    ea0 = arm.material.youngs_modulus * math.pi * arm.base_radius**2
+    for strain in (0.05, 0.3):
         sim = RodSimulator(arm)
-        sim.set_area_scale(np.full(arm.n_nodes + 1, scale))
+        load = ea0 * strain / (1.0 + strain)
+        sim.set_tip_load((0.0, 0.0, load), (0.0, 0.0, 0.0))
         sim.solve_static()
-        sag.append(-sim.positions[-1, 1])
-    # weight ~ A, stiffness ~ A^2: sag ~ 1/A (small deflection)
-    print(f"\n[area scale] sag ratio A x2: {sag[1] / sag[0]:.4f} (small-deflection theory 0.5)")
-    assert sag[1] / sag[0] == pytest.approx(0.5, rel=0.02)
+        exact = 1.0 + strain
+        np.testing.assert_allclose(sim.strains[1:, 2], exact, rtol=1e-9)
+        np.testing.assert_allclose(sim.area_scale[1:], 1.0 / exact, rtol=1e-9)
+        np.testing.assert_allclose(sim.positions[-1, 2], exact * arm.length, rtol=1e-9)
+        assert abs(sim.strains[1, 2] - (1.0 + load / ea0)) > 0.2 * strain * strain / 2
+
+
+def _mass_from_deformed_volume(sim: RodSimulator) -> float:
+    """rho times the deformed volume A |v| ds (trapezoid over the nodes), independent of the
+    kernel's mass bookkeeping: constant if and only if A/A0 = 1/|v| (incompressible)."""
+    arm = sim.arm
+    s = arm.arc_length(np.arange(arm.n_nodes + 1))
+    stretch = np.linalg.norm(sim.strains[:, :3], axis=1)
+    area = math.pi * arm.radius(s) ** 2 * sim.area_scale
+    area[0], stretch[0] = math.pi * arm.base_radius**2, 1.0
+    return float(arm.material.density * np.trapezoid(area * stretch, s))
+
+
+@pytest.mark.parametrize("scenario", ["extension", "shear"])
+def test_total_mass_is_conserved_through_a_whole_run(scenario):
+    """The whole extension (vz 1 -> 0.5, 120 s) and shear (|v| up to 5.7, 12 s) runs: the
+    plant's mass (rho A0 per reference length) and the mass of its deformed volume stay at m(0)
+    to 1e-12 relative, while the sections change by up to 2x (extension) and 5.7x (shear)."""
+    from soft_arm.experiment import ClosedLoop, RunSettings
+
+    loop = ClosedLoop(RunSettings(scenario=scenario))
+    m0 = loop.sim.total_mass
+    v0 = _mass_from_deformed_volume(loop.sim)
+    ds = loop.arm.ds
+    rho = loop.arm.material.density
+    exact = rho * math.pi * ds * sum(
+        (lambda a, b: (a * a + a * b + b * b) / 3.0)(loop.arm.radius((j - 1) * ds),
+                                                     loop.arm.radius(j * ds))
+        for j in range(1, loop.arm.n_nodes + 1))
+    assert m0 == pytest.approx(exact, rel=1e-13)
+    drift, volume_drift, scales = 0.0, 0.0, []
+    for _ in range(loop.n_steps):
+        loop.step()
+        drift = max(drift, abs(loop.sim.total_mass - m0) / m0)
+        volume_drift = max(volume_drift, abs(_mass_from_deformed_volume(loop.sim) - v0) / v0)
+        scales.append(loop.sim.area_scale[1:])
+    scales = np.array(scales)
+    print(f"\n[mass] {scenario}: A/A0 in {scales.min():.3f}..{scales.max():.3f}; mass drift "
+          f"{drift:.1e}, deformed-volume mass drift {volume_drift:.1e}")
+    assert scales.max() / scales.min() > 1.9
+    assert drift <= 1e-12
+    assert volume_drift <= 1e-12
 
 
 _CACHE_PROBE = """

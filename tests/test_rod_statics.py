@@ -168,6 +168,10 @@ def test_implicit_affine_actuation_satisfies_law_at_nodes():
     sim.set_actuation(offset, strain_gain, rate_gain)
     worst = 0.0
     for _ in range(8):
+        # the sections in force over the step: the plant's own, from its stretch at t_i
+        props = sim.section_properties_at_nodes()
+        stiff = np.hstack([props.shear_extension_stiffness, props.bending_torsion_stiffness])
+        damp = np.hstack([props.shear_extension_damping, props.bending_torsion_damping])
         sim.step()
         x, xt = sim.strains, sim.strain_rates
         sigma = offset - strain_gain * x - rate_gain * xt

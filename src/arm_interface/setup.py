@@ -31,16 +31,17 @@ DATA_FILES = [
 if EXECUTABLES:
     DATA_FILES.append((f"lib/{PACKAGE}", [f"resource/scripts/{exe}" for exe in EXECUTABLES]))
 
-# The presets live at the repository root (config/), shared by every package; installed under
-# share/arm_interface/config so load_arm() finds them from an installed package too.
-ARM_PRESETS = sorted(glob("../../config/arms/*.yaml"))
-if not ARM_PRESETS:
-    raise SystemExit(f"{PACKAGE}: no arm presets in ../../config/arms (build from a full checkout)")
+# The presets and nodes.yaml live in this package (config/; the repository's config/ is a link to
+# it), so a copy of src/ alone builds; installed under share/arm_interface/config, where
+# load_arm() and the launch file find them.
+ARM_PRESETS = sorted(glob("config/arms/*.yaml"))
+if not ARM_PRESETS or not os.path.isfile("config/nodes.yaml"):
+    raise SystemExit(f"{PACKAGE}: {os.path.abspath('config')} lacks arms/*.yaml or nodes.yaml: "
+                     f"the package's arm presets and node parameters ship from there")
 DATA_FILES += [
     (f"share/{PACKAGE}/config/arms", ARM_PRESETS),
-    (f"share/{PACKAGE}/config", ["../../config/nodes.yaml"]),
+    (f"share/{PACKAGE}/config", ["config/nodes.yaml"]),
 ]
-
 
 class InstallData(install_data):
     """Skips the lib/<pkg> wrappers where the console scripts already land (colcon)."""

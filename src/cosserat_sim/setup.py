@@ -38,7 +38,8 @@ if EXECUTABLES:
 LAUNCH_FILES = sorted(glob("launch/*.launch.py"))
 if LAUNCH_FILES:
     DATA_FILES.append((f"share/{PACKAGE}/launch", LAUNCH_FILES))
-DATA_FILES += [(f"share/{PACKAGE}/config", ["../../config/nodes.yaml"])]
+# config/nodes.yaml ships with arm_interface (share/arm_interface/config); the launch file
+# loads it from there
 
 
 class InstallData(install_data):

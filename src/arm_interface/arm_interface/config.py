@@ -273,7 +273,8 @@ def preset_dirs() -> list[Path]:
     """Directories searched for presets, in order, existing ones only (duplicates removed).
 
     1. $SOFT_ARM_CONFIG_DIR/arms (an explicit override);
-    2. the repository's config/arms, found upwards from this file (source tree, editable install);
+    2. the package source's config/arms (src/arm_interface/config/arms: source tree, editable
+       install; the repository's config/ links to it), then the repository's config/arms;
     3. share/arm_interface/config/arms under the ament index (AMENT_PREFIX_PATH), this
        interpreter's prefix, and the install prefix this module was installed into (colcon).
     """
@@ -282,6 +283,7 @@ def preset_dirs() -> list[Path]:
     if override:
         candidates.append(Path(override) / "arms")
     here = Path(__file__).resolve()
+    candidates.append(here.parents[1] / "config" / "arms")  # the package's source (src/<pkg>)
     share = Path("share") / PACKAGE / "config" / "arms"
     for parent in here.parents:
         if (parent / "src" / PACKAGE).is_dir():  # the repository root

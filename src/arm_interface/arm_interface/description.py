@@ -173,8 +173,8 @@ class SectionProperties:
     bending_torsion_stiffness: np.ndarray  #: (M, 3) K_bt = diag(E I, E I, G 2I), N m^2
     shear_extension_damping: np.ndarray  #: (M, 3) B_se = tau K_se, N s
     bending_torsion_damping: np.ndarray  #: (M, 3) B_bt = tau K_bt, N m^2 s
-    mass_per_length: np.ndarray  #: (M,) rho A, kg/m
-    inertia_per_length: np.ndarray  #: (M, 3) rho diag(I, I, 2I), kg m
+    mass_per_length: np.ndarray  #: (M,) rho A0 per unit *reference* length, kg/m (conserved)
+    inertia_per_length: np.ndarray  #: (M, 3) rho diag(I, I, 2I) A0/A per reference length, kg m
 
 
 def section_properties(
@@ -182,9 +182,12 @@ def section_properties(
 ) -> SectionProperties:
     """Section properties of circular sections of undeformed radius ``radius`` (m, shape (M,)).
 
-    ``area_scale`` (shape (M,) or scalar) multiplies the undeformed area A0 = pi r^2, as the
-    scenarios' isovolumetric rules do; the radius scales isotropically, so I and J scale with
-    area_scale^2.
+    ``area_scale`` (shape (M,) or scalar) multiplies the undeformed area A0 = pi r^2 (an
+    incompressible section stretched by |v| has A/A0 = 1/|v|); the radius scales isotropically, so
+    I and J scale with area_scale^2. Mass is conserved: per unit *reference* length the mass stays
+    rho A0 whatever A does, and the rotary inertia per reference length is that mass times the
+    section's squared radius of gyration, rho diag(I, I, 2I) / area_scale = rho diag(I0, I0, 2 I0)
+    area_scale. The area change enters the stiffness, the damping and the rotary inertia only.
     """
     r = np.atleast_1d(np.asarray(radius, dtype=float))
     scale = np.broadcast_to(np.asarray(area_scale, dtype=float), r.shape)
@@ -201,8 +204,9 @@ def section_properties(
         bending_torsion_stiffness=kbt,
         shear_extension_damping=damping_time * kse,
         bending_torsion_damping=damping_time * kbt,
-        mass_per_length=rho * area,
-        inertia_per_length=rho * np.stack([second_moment, second_moment, 2 * second_moment], 1),
+        mass_per_length=rho * math.pi * r**2,
+        inertia_per_length=rho / scale[:, None] * np.stack(
+            [second_moment, second_moment, 2 * second_moment], 1),
     )
 
 

@@ -65,7 +65,8 @@ P_TIP_MASS = 10
 P_GRAVITY = 11  # 3
 P_LOAD_SCALE = 14  # homotopy parameter lambda in [0, 1]
 P_DIST = 15  # 1.0: distributed_load actuation model
-N_PRM = 16
+P_STRAIN_PROFILE = 16  # 1.0: node commands act as active strains (stage_actuation)
+N_PRM = 17
 
 # ---- kernel status codes (errors.SolveStatus) --------------------------------------------------
 CONVERGED = 0
@@ -76,9 +77,34 @@ STALLED = 4
 
 
 @njit(cache=True, fastmath=_FM, error_model="numpy")
-def prepare(c0, c1, c2, d1, sp, act, ext, xc, xp, xt, sd, lam, dist, comp, n):
+def stage_actuation(act, amap, afrac, nrow, sp, sact, n, strain_profile):
+    """Node actuation act (N+1, 18) -> stage actuation sact (5N, 18) over the material it owns.
+
+    Stage point ``row`` takes wa act[ia] + wb act[ib] (ia, ib = amap[row], wa, wb = afrac[row]).
+    strain_profile: each node's command is an active *strain* K_node^-1 act; the stage applies
+    K_stage times that strain field, so the strain between nodes follows the command, whatever
+    the taper (column i of act uses stiffness diagonal i: K_se for 0..2, K_bt for 3..5). The
+    strain gain and rate gain columns are mapped the same way (p K_node -> p K_stage)."""
+    for row in range(n * STAGES_PER_INTERVAL):
+        ia = amap[row, 0]
+        ib = amap[row, 1]
+        wa = afrac[row, 0]
+        wb = afrac[row, 1]
+        for i in range(6):
+            ca = wa
+            cb = wb
+            if strain_profile:
+                ks = sp[row, i]
+                ca = wa * ks / sp[nrow[ia], i]
+                cb = wb * ks / sp[nrow[ib], i]
+            for c in range(0, 18, 6):
+                sact[row, c + i] = ca * act[ia, c + i] + cb * act[ib, c + i]
+
+
+@njit(cache=True, fastmath=_FM, error_model="numpy")
+def prepare(c0, c1, c2, d1, sp, sact, ext, xc, xp, xt, sd, lam, dist, comp, n):
     """Build the per-step stage data sd (5N, N_SD) from section properties sp (5N, N_SP),
-    node actuation act (N+1, 18: offset, strain_gain, rate_gain), node external loads ext
+    stage actuation sact (5N, 18: offset, strain_gain, rate_gain), node external loads ext
     (N+1, 6: global force N/m, moment N m/m), and the history xc, xp, xt (5N, 12) = X(i-1), X(i-2),
     X_t(i-1). lam scales every load (homotopy); dist = 1 for the distributed_load model;
     comp = 1 cancels gravity and drag (environment compensation)."""
@@ -88,9 +114,9 @@ def prepare(c0, c1, c2, d1, sp, act, ext, xc, xp, xt, sd, lam, dist, comp, n):
             for i in range(6):
                 stiff = sp[row, SP_KSE + i]
                 damp = sp[row, SP_BSE + i]
-                a = act[j, i]
-                pg = act[j, 6 + i]
-                dg = act[j, 12 + i]
+                a = sact[row, i]
+                pg = sact[row, 6 + i]
+                dg = sact[row, 12 + i]
                 xh = c1 * xc[row, i] + c2 * xp[row, i] + d1 * xt[row, i]
                 # the law in terms of xi = x - x*:  a - P x - D x_t = (a - P x*) - P xi - D xi_t
                 a0 = lam * (a - pg) if i == 2 else lam * a
@@ -550,8 +576,9 @@ def commit_static(xs, xc, xp, xt, n):
 
 
 @njit(cache=True, fastmath=_FM, error_model="numpy")
-def advance(coef, sp, act, ext, xc, xp, xt, sd, prm, n, comp, z, zhist, nhist, jac, jstate,
-            xs, ys, ynodes, work, nw, tol, max_iter, refresh_ratio, extrapolate):
+def advance(coef, sp, act, amap, afrac, nrow, sact, ext, xc, xp, xt, sd, prm, n, comp, z, zhist,
+            nhist, jac, jstate, xs, ys, ynodes, work, nw, tol, max_iter, refresh_ratio,
+            extrapolate):
     """One whole time step in compiled code: stage data, warm start (linear extrapolation of the
     base wrench from the last two steps when extrapolate and nhist[0] >= 2), shooting solve,
     history update. coef = (c0, c1, c2, d1). Sweeps store into the scratch xs, ys; on success
@@ -559,7 +586,8 @@ def advance(coef, sp, act, ext, xc, xp, xt, sd, prm, n, comp, z, zhist, nhist, j
     history and ynodes are left unchanged. Returns (status, iterations, sweeps, residual)."""
     c0 = coef[0]
     prm[P_C0] = c0
-    prepare(c0, coef[1], coef[2], coef[3], sp, act, ext, xc, xp, xt, sd, prm[P_LOAD_SCALE],
+    stage_actuation(act, amap, afrac, nrow, sp, sact, n, prm[P_STRAIN_PROFILE] != 0.0)
+    prepare(c0, coef[1], coef[2], coef[3], sp, sact, ext, xc, xp, xt, sd, prm[P_LOAD_SCALE],
             prm[P_DIST] != 0.0, comp, n)
     zs = nw[13, :6]
     for i in range(6):
@@ -590,3 +618,31 @@ def advance(coef, sp, act, ext, xc, xp, xt, sd, prm, n, comp, z, zhist, nhist, j
 def new_work_arrays():
     """Scratch arrays of the kernels: work (13, 19) and nw (14, 7)."""
     return np.zeros((13, N_STATE)), np.zeros((14, 7))
+
+
+@njit(cache=True, fastmath=_FM, error_model="numpy")
+def update_sections(sp0, xc, sp, scale, n):
+    """Sections of an incompressible rod from its own stretch: A/A0 = 1/|v| per stage point.
+
+    sp0 (5N, N_SP): the undeformed sections; xc (5N, 12): the committed stage values (v - v*
+    first); writes sp and scale (5N,) = A/A0. Stiffness and damping scale with A (K_se, B_se) and
+    A^2 (K_bt, B_bt: the radius scales isotropically); the mass per reference length is conserved
+    (rho A0); the rotary inertia per reference length scales with A (the same mass at a squared
+    radius of gyration proportional to A); the drag diameter with sqrt(A); the buoyant weight is
+    unchanged (the element's volume A |v| ds = A0 ds is conserved)."""
+    for row in range(n * STAGES_PER_INTERVAL):
+        vx = xc[row, 0]
+        vy = xc[row, 1]
+        vz = 1.0 + xc[row, 2]
+        a = 1.0 / math.sqrt(vx * vx + vy * vy + vz * vz)
+        scale[row] = a
+        a2 = a * a
+        for i in range(3):
+            sp[row, SP_KSE + i] = sp0[row, SP_KSE + i] * a
+            sp[row, SP_KBT + i] = sp0[row, SP_KBT + i] * a2
+            sp[row, SP_BSE + i] = sp0[row, SP_BSE + i] * a
+            sp[row, SP_BBT + i] = sp0[row, SP_BBT + i] * a2
+            sp[row, SP_RHOJ + i] = sp0[row, SP_RHOJ + i] * a
+            sp[row, SP_DRAG + i] = sp0[row, SP_DRAG + i] * math.sqrt(a)
+            sp[row, SP_WEIGHT + i] = sp0[row, SP_WEIGHT + i]
+        sp[row, SP_RHOA] = sp0[row, SP_RHOA]

@@ -2,9 +2,20 @@
 shooting on the base wrench (Till, Aloi & Rucker 2019; the paper's eqs. 1-9). Imports no ROS.
 
 API: docs/interfaces.md. Node arrays have N+1 rows (node 0 = clamped base); strains
-[vx, vy, vz, ux, uy, uz] and actuation [fx, fy, fz, mx, my, mz] in the local frame. Interval j
-(node j-1 -> node j) uses node j's actuation, area scale and external load for all its RK4 stages;
-the tapered radius is evaluated at each stage's own s.
+[vx, vy, vz, ux, uy, uz] and actuation [fx, fy, fz, mx, my, mz] in the local frame.
+
+The plant is hardware's stand-in: it takes an arm description, actuator commands and loads, and
+nothing else. What a real arm does by itself it computes from its own state:
+- its cross-section follows its own stretch (incompressible, A/A0 = 1/|v| at every stage point),
+  updated from the last committed step (kernel.update_sections): within a step the sections are
+  those of t_i, which is also what a sampled controller measures at t_i, and the shooting
+  Jacobian stays that of a fixed constitutive law; mass per reference length stays rho A0;
+- node j's actuation shapes the material it owns (``actuation_profile``): by default its
+  command is an active strain K_j^-1 sigma_j, interpolated linearly between the nodes of the
+  node's own segment (never across a segment boundary) and applied as K(s) times that strain, so
+  the strain between nodes follows the commanded field whatever the taper.
+Interval j (node j-1 -> node j) uses node j's external load; the tapered radius is evaluated at
+each stage's own s.
 """
 from __future__ import annotations
 
@@ -25,6 +36,10 @@ _STAGE_OFFSETS = np.array([0.0, 0.5, 0.5, 1.0, 1.0])
 _SUBSTEP_RETRIES = (2, 4, 8)
 #: load-stepping homotopies tried when a static solve does not converge
 _LOAD_STEPS = (4, 16, 64)
+#: how node j's command acts over its interval (RodSimulator actuation_profile)
+#: interpolated: active strain, linear within the node's own segment (the default);
+#: active_strain: active strain held over interval j; node: stress sigma_j held over interval j
+ACTUATION_PROFILES: tuple[str, ...] = ("interpolated", "active_strain", "node")
 
 
 @dataclass
@@ -70,10 +85,13 @@ class RodSimulator:
     0: the previous step's, 1: linear extrapolation of the last two, 2: quadratic of the last
     three. refresh_ratio: the
     reused Jacobian is refreshed when an iteration reduces the residual by less than this factor.
+    actuation_profile: one of ACTUATION_PROFILES (module docstring); the distributed_load model
+    always holds each node's load over its interval (the paper's literal eq. 10).
     """
 
     def __init__(self, arm: ArmDescription, *, tolerance: float = 1e-10, max_iterations: int = 30,
-                 extrapolate: int = 2, refresh_ratio: float = 0.5):
+                 extrapolate: int = 2, refresh_ratio: float = 0.5,
+                 actuation_profile: str = "interpolated"):
         if not isinstance(arm, ArmDescription):
             raise InputError(f"arm must be an ArmDescription, got {type(arm).__name__}")
         if arm.n_nodes < 1:
@@ -86,6 +104,12 @@ class RodSimulator:
             raise InputError(f"tolerance must be > 0, got {tolerance}")
         if max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
+        if actuation_profile not in ACTUATION_PROFILES:
+            raise InputError(f"unknown actuation_profile {actuation_profile!r}; expected one of "
+                             f"{ACTUATION_PROFILES}")
+        if arm.actuation_model == "distributed_load":
+            actuation_profile = "node"
+        self.actuation_profile = actuation_profile
         self._arm = arm
         self.tolerance = float(tolerance)
         self.max_iterations = int(max_iterations)
@@ -117,13 +141,19 @@ class RodSimulator:
         self._prm[K.P_GRAVITY:K.P_GRAVITY + 3] = arm.environment.gravity
         self._prm[K.P_LOAD_SCALE] = 1.0
         self._prm[K.P_DIST] = 1.0 if arm.actuation_model == "distributed_load" else 0.0
+        self._prm[K.P_STRAIN_PROFILE] = 0.0 if actuation_profile == "node" else 1.0
         self._compensation = 0
-        self._area_scale = np.ones(n + 1)
-        self._act = np.zeros((n + 1, 18))
-        self._ext = np.zeros((n + 1, 6))
-        self._sp = np.zeros((n * K.STAGES_PER_INTERVAL, K.N_SP))
-        self._build_sections()
         rows = n * K.STAGES_PER_INTERVAL
+        self._act = np.zeros((n + 1, 18))
+        self._sact = np.zeros((rows, 18))
+        self._amap, self._afrac = self._actuation_map(actuation_profile)
+        self._node_sp_row = np.concatenate([[0], np.arange(n) * K.STAGES_PER_INTERVAL + 4]
+                                           ).astype(np.int64)
+        self._ext = np.zeros((n + 1, 6))
+        self._sp0 = np.zeros((rows, K.N_SP))
+        self._sp = np.zeros((rows, K.N_SP))
+        self._stage_scale = np.ones(rows)
+        self._build_sections()
         self._sd = np.zeros((rows, K.N_SD))
         self._xs = np.zeros((rows, K.N_STAGE_VALUES))
         self._xc = np.zeros((rows, K.N_STAGE_VALUES))  # v - v*, u, q, w: zero at rest
@@ -139,6 +169,7 @@ class RodSimulator:
         self._jac = np.zeros((6, 6))
         self._jstate = np.zeros(1, dtype=np.int64)
         self._work, self._nw = K.new_work_arrays()
+        self._update_sections()
         self._time = 0.0
         self._step_index = 0
         self.last_report: StepReport | None = None
@@ -172,23 +203,47 @@ class RodSimulator:
         """Kelvin-Voigt tau in use, s."""
         return self._tau
 
+    def _actuation_map(self, profile: str) -> tuple[np.ndarray, np.ndarray]:
+        """Stage point -> (two nodes, two weights) of the actuation it takes (kernel
+        stage_actuation): amap (5N, 2) int, afrac (5N, 2)."""
+        arm, n = self._arm, self._n
+        amap = np.zeros((n * K.STAGES_PER_INTERVAL, 2), dtype=np.int64)
+        afrac = np.zeros((n * K.STAGES_PER_INTERVAL, 2))
+        per = max(arm.nodes_per_segment, 1)
+        for j in range(1, n + 1):
+            # the nodes of j's segment (nodes past the last whole segment form a group of their own)
+            first = (j - 1) // per * per + 1
+            last = min(first + per - 1, n)
+            for k, f in enumerate(_STAGE_OFFSETS):
+                row = (j - 1) * K.STAGES_PER_INTERVAL + k
+                if profile != "interpolated" or first == last:
+                    amap[row], afrac[row] = (j, j), (1.0, 0.0)
+                elif j > first:  # both ends of the interval are this segment's nodes
+                    amap[row], afrac[row] = (j - 1, j), (1.0 - f, f)
+                else:  # the segment's first interval: continue its own first two nodes' line
+                    amap[row], afrac[row] = (j, j + 1), (2.0 - f, f - 1.0)
+        return amap, afrac
+
     def _build_sections(self) -> None:
+        """Undeformed sections at the stage points (sp0); _update_sections scales them."""
         arm = self._arm
-        scale = self._area_scale[self._stage_node]
-        props = section_properties(arm.material, self._r_stage, self._tau, scale)
+        props = section_properties(arm.material, self._r_stage, self._tau, 1.0)
         env = arm.environment
-        sp = self._sp
+        sp = self._sp0
         sp[:, K.SP_KSE:K.SP_KSE + 3] = props.shear_extension_stiffness
         sp[:, K.SP_KBT:K.SP_KBT + 3] = props.bending_torsion_stiffness
         sp[:, K.SP_BSE:K.SP_BSE + 3] = props.shear_extension_damping
         sp[:, K.SP_BBT:K.SP_BBT + 3] = props.bending_torsion_damping
         sp[:, K.SP_RHOA] = props.mass_per_length
         sp[:, K.SP_RHOJ:K.SP_RHOJ + 3] = props.inertia_per_length
-        diameter = 2.0 * self._r_stage * np.sqrt(scale)
+        diameter = 2.0 * self._r_stage
         sp[:, K.SP_DRAG:K.SP_DRAG + 3] = (0.5 * env.fluid_density * diameter[:, None]
                                           * np.asarray(env.drag_coefficients)[None, :])
         buoyant = (arm.material.density - env.fluid_density) * props.area
         sp[:, K.SP_WEIGHT:K.SP_WEIGHT + 3] = buoyant[:, None] * np.asarray(env.gravity)[None, :]
+
+    def _update_sections(self) -> None:
+        K.update_sections(self._sp0, self._xc, self._sp, self._stage_scale, self._n)
 
     def _node_array(self, value, cols: int | None, name: str) -> np.ndarray:
         shape = (self._n + 1,) if cols is None else (self._n + 1, cols)
@@ -196,14 +251,6 @@ class RodSimulator:
         if a.shape != shape:
             raise InputError(f"{name} must have shape {shape}, got {a.shape}")
         return a
-
-    def set_area_scale(self, scale) -> None:
-        """A = scale * A0(s) per node (N+1,) (row 0 ignored); applies from the next solve."""
-        a = self._node_array(scale, None, "area scale")
-        if not np.all(a[1:] > 0):
-            raise InputError("area scale must be > 0 at nodes 1..N")
-        self._area_scale[:] = a
-        self._build_sections()
 
     def set_actuation(self, offset, strain_gain=None, rate_gain=None) -> None:
         """Per-node affine actuation a = offset - strain_gain * x - rate_gain * x_t, each (N+1, 6)
@@ -237,7 +284,8 @@ class RodSimulator:
     # ---- solving ---------------------------------------------------------------------------
     def _run(self, coef: np.ndarray, max_iter: int, extrapolate: int):
         status, it, sweeps, res = K.advance(
-            coef, self._sp, self._act, self._ext, self._xc, self._xp, self._xt, self._sd,
+            coef, self._sp, self._act, self._amap, self._afrac, self._node_sp_row, self._sact,
+            self._ext, self._xc, self._xp, self._xt, self._sd,
             self._prm, self._n, self._compensation, self._z, self._zhist, self._nhist,
             self._jac, self._jstate, self._xs, self._ys, self._y, self._work, self._nw,
             self.tolerance,
@@ -251,6 +299,7 @@ class RodSimulator:
         retries = 0
         if status != K.CONVERGED:
             status, it, sweeps, res, retries = self._retry_step(status, it, sweeps, res)
+        self._update_sections()
         self._time += self._dt
         self._step_index += 1
         rep = StepReport(SolveStatus(status), it, res, sweeps, retries, self._time)
@@ -264,8 +313,7 @@ class RodSimulator:
     def _bad_inputs(self) -> str | None:
         """Name of the first non-finite input, if any (checked only after a failure)."""
         checks = (("tip load", self._prm[K.P_TIP_F:K.P_TIP_MASS + 1]),
-                  ("actuation", self._act[1:]), ("external load", self._ext[1:]),
-                  ("area scale", self._area_scale[1:]))
+                  ("actuation", self._act[1:]), ("external load", self._ext[1:]))
         for name, a in checks:
             if not np.all(np.isfinite(a)):
                 return name
@@ -316,11 +364,28 @@ class RodSimulator:
         status, it, sweeps, res = self._run(zeros, max_iter, 0)
         return status, it, sweeps, res
 
-    def solve_static(self) -> StepReport:
+    def solve_static(self, max_section_rounds: int = 50) -> StepReport:
         """Equilibrium with no inertia and no damping (c0 = 0, no history), warm-started from the
-        current base wrench; falls back to load stepping (4, 16, 64 steps). Sets the history so
-        that the following step() starts at rest from this equilibrium. Time is unchanged."""
-        saved = self.snapshot()
+        current base wrench; falls back to load stepping (4, 16, 64 steps). The sections follow
+        the equilibrium's own stretch: the solve is repeated with the sections of the last
+        solution until they change by less than 1e-14 (a fixed point; at most
+        max_section_rounds). Sets the history so that the following step() starts at rest from
+        this equilibrium. Time is unchanged."""
+        rep = self._solve_static_once()
+        for _ in range(max_section_rounds):
+            before = self._stage_scale.copy()
+            self._update_sections()
+            if np.max(np.abs(self._stage_scale - before)) < 1e-14:
+                break
+            again = self._solve_static_once()
+            rep = StepReport(again.status, again.iterations, again.residual,
+                             rep.sweeps + again.sweeps, rep.retries + again.retries, self._time)
+        self.last_report = rep
+        return rep
+
+    def _solve_static_once(self) -> StepReport:
+        """One static solve with the sections in force (solve_static)."""
+        saved = self.snapshot(with_sections=False)
         total_sweeps = 0
         retries = 0
         try:
@@ -351,19 +416,18 @@ class RodSimulator:
         K.commit_static(self._xs, self._xc, self._xp, self._xt, self._n)
         self._zhist[:] = self._z
         self._nhist[0] = 3
-        rep = StepReport(SolveStatus(status), it, res, total_sweeps, retries, self._time)
-        self.last_report = rep
-        return rep
+        return StepReport(SolveStatus(status), it, res, total_sweeps, retries, self._time)
 
     # ---- state -----------------------------------------------------------------------------
     _STATE_ARRAYS = ("_xc", "_xp", "_xt", "_y", "_z", "_zhist", "_nhist", "_jac", "_jstate",
                      "_xs")
 
-    def snapshot(self) -> _Snapshot:
-        """Exact copy of the dynamic state (time, history, solution, solver warm start). Loads,
-        actuation and area scale are inputs and are not part of it."""
+    def snapshot(self, with_sections: bool = True) -> _Snapshot:
+        """Exact copy of the dynamic state (time, history, solution, solver warm start, and the
+        sections in force). Loads and actuation are inputs and are not part of it."""
+        names = self._STATE_ARRAYS + (("_sp", "_stage_scale") if with_sections else ())
         return _Snapshot(self._time, self._step_index,
-                         {k: getattr(self, k).copy() for k in self._STATE_ARRAYS})
+                         {k: getattr(self, k).copy() for k in names})
 
     def restore(self, snap: _Snapshot) -> None:
         """Return to a snapshot() state."""
@@ -427,10 +491,23 @@ class RodSimulator:
         z[3:] *= self._prm[K.P_SCALE_M]
         return z
 
+    @property
+    def area_scale(self) -> np.ndarray:
+        """(N+1,) A/A0 = 1/|v| at the nodes, from the plant's own stretch (the sections in force
+        for the next step)."""
+        return self._stage_scale[self._node_rows].copy()
+
+    @property
+    def total_mass(self) -> float:
+        """Mass of the rod, kg: the integral of the mass per reference length over the reference
+        length (RK4 stage weights, exact for the linear taper's quadratic rho A0), plus the tip
+        mass."""
+        rho_a = self._sp[:, K.SP_RHOA].reshape(self._n, K.STAGES_PER_INTERVAL)
+        per_interval = (rho_a[:, 0] + 2.0 * rho_a[:, 1] + 2.0 * rho_a[:, 2] + rho_a[:, 3]) / 6.0
+        return float(per_interval.sum() * self._arm.ds + self._arm.tip_mass)
+
     def section_properties_at_nodes(self):
-        """arm_interface SectionProperties at the nodes 0..N with the current area scale
-        (node 0 with node 1's scale, as reported)."""
-        scale = self._area_scale.copy()
-        scale[0] = scale[1] if self._n >= 1 else 1.0
+        """arm_interface SectionProperties at the nodes 0..N with the current area scale."""
+        scale = self.area_scale
         s = self._arm.arc_length(np.arange(self._n + 1))
         return section_properties(self._arm.material, self._arm.radius(s), self._tau, scale)

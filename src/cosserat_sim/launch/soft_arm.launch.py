@@ -4,12 +4,22 @@ on the pip environment use `soft-arm launch`, which starts the same processes).
     ros2 launch cosserat_sim soft_arm.launch.py scenario:=bending arm:=hydrogel \
         driver:=simulator output:=out/bag
 
-Starts the bag recorder, the reference node, one segment controller per segment (8) and the
-simulator -- or, with ``driver_package``/``driver``, any other executable that speaks the wire
-contract (a hardware driver) -- in namespace ``/arm``, every node but the simulator on sim time.
-The simulator waits for the eight controllers and the recorder before step 0. Set
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a ROS_DOMAIN_ID in the environment (DESIGN.md 7).
+Starts the bag recorder, the reference node, one segment controller per segment (8, named
+``segment_controller_<k>``) and the simulator -- or, with ``driver_package``/``driver``, any other
+executable that speaks the wire contract (a hardware driver) -- in namespace ``/arm``, every node
+but the simulator on sim time. Every node loads ``params_file`` (default: the installed
+``share/arm_interface/config/nodes.yaml``); the launch arguments override it. The simulator waits
+for the eight controllers and the recorder before step 0. Set ROS_AUTOMATIC_DISCOVERY_RANGE=
+LOCALHOST and a ROS_DOMAIN_ID in the environment (DESIGN.md 7).
+
+Exit status: when the driver exits the others are stopped (SIGINT, then SIGTERM). A node that
+exits with an error (a non-zero status not caused by that stop) shuts the launch down with a
+reason naming it, and `ros2 launch` then returns 1 (launch only returns non-zero for an error
+inside the launch loop, so the handler raises one).
 """
+import os
+
+from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
@@ -19,6 +29,25 @@ from launch_ros.actions import Node
 
 N_SEGMENTS = 8
 NAMESPACE = "arm"
+#: exit statuses of a node stopped by the launch itself (SIGINT/SIGTERM: -2/-15, or 130/143)
+STOPPED = {-2, -15, 130, 143}
+
+
+class NodeFailed(RuntimeError):
+    """A node exited with an error; raised inside the launch loop so `ros2 launch` returns 1."""
+
+
+def nodes_yaml() -> str:
+    """The installed node parameters (shipped with arm_interface)."""
+    return os.path.join(get_package_share_directory("arm_interface"), "config", "nodes.yaml")
+
+
+def _check_exit(event, context):
+    """OnProcessExit of any node: an error exit (not our own stop) fails the launch."""
+    code = event.returncode
+    if code == 0 or (code in STOPPED and context.is_shutdown):
+        return None
+    raise NodeFailed(f"node {event.action.name} exited with status {code}")
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -38,34 +67,43 @@ def generate_launch_description() -> LaunchDescription:
                               description="package of the driver executable"),
         DeclareLaunchArgument("driver", default_value="simulator",
                               description="driver executable (default: the simulator)"),
+        DeclareLaunchArgument("params_file", default_value=nodes_yaml(),
+                              description="ROS parameters of every node (rcl params file)"),
     ]
+    params = LaunchConfiguration("params_file")
     scenario, arm = LaunchConfiguration("scenario"), LaunchConfiguration("arm")
     duration, gains = LaunchConfiguration("duration"), LaunchConfiguration("gains")
     shared = {"scenario": scenario, "arm": arm, "namespace": "/" + NAMESPACE}
 
     recorder = Node(package="cosserat_sim", executable="recorder", name="recorder",
                     namespace=NAMESPACE, output="screen",
-                    parameters=[{"output": LaunchConfiguration("output"),
-                                 "namespace": "/" + NAMESPACE, "arm.n_segments": N_SEGMENTS,
-                                 "use_sim_time": True}])
+                    parameters=[params, {"output": LaunchConfiguration("output"),
+                                         "namespace": "/" + NAMESPACE,
+                                         "arm.n_segments": N_SEGMENTS, "use_sim_time": True}])
     reference = Node(package="reference_gen", executable="reference", name="reference",
                      namespace=NAMESPACE, output="screen",
-                     parameters=[{**shared, "duration": duration, "horizon_s": 0.0,
-                                  "use_sim_time": True}])
+                     parameters=[params, {**shared, "duration": duration, "horizon_s": 0.0,
+                                          "use_sim_time": True}])
     controllers = [
         Node(package="segment_controller", executable="segment_controller",
              name=f"segment_controller_{k}", namespace=NAMESPACE, output="screen",
-             parameters=[{**shared, "segment": k, "gains": gains, "use_sim_time": True}])
+             parameters=[params, {**shared, "segment": k, "gains": gains,
+                                  "use_sim_time": True}])
         for k in range(1, N_SEGMENTS + 1)
     ]
     wait = [f"segment_controller_{k}" for k in range(1, N_SEGMENTS + 1)] + ["recorder"]
     driver = Node(package=LaunchConfiguration("driver_package"),
                   executable=LaunchConfiguration("driver"), name="simulator",
                   namespace=NAMESPACE, output="screen",
-                  parameters=[{**shared, "mode": LaunchConfiguration("mode"), "timing": "sampled",
-                               "duration": duration, "gains": gains,
-                               "wait_for_subscribers": wait}])
+                  parameters=[params, {**shared, "mode": LaunchConfiguration("mode"),
+                                       "timing": "sampled", "duration": duration,
+                                       "gains": gains, "wait_for_subscribers": wait}])
     # the run ends when the driver does: shut the other nodes down (SIGINT, then SIGTERM)
-    on_exit = RegisterEventHandler(OnProcessExit(target_action=driver,
-                                                 on_exit=[EmitEvent(event=Shutdown())]))
-    return LaunchDescription(args + [recorder, reference, *controllers, driver, on_exit])
+    on_driver_exit = RegisterEventHandler(OnProcessExit(
+        target_action=driver,
+        on_exit=[EmitEvent(event=Shutdown(reason="the driver exited: the run is over"))]))
+    # any node's error exit fails the launch (`ros2 launch` returns 1)
+    on_error = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_check_exit))
+                for node in (recorder, reference, *controllers, driver)]
+    return LaunchDescription(args + [recorder, reference, *controllers, driver, on_driver_exit,
+                                     *on_error])

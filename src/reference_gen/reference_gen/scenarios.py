@@ -25,6 +25,13 @@ Scenarios (DESIGN.md section 5):
 
 In every scenario the area scale is A/A0 = 1/|v_bar| (1 where v_bar = (0, 0, 1)).
 
+Ramp-in. A run starts as hardware starts, at rest; the published reference then blends from the
+undeformed strain into the scenario's over ``ramp_time`` (s): x = x* + r(t) (x_paper - x*) with
+the quintic smoothstep r = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = t / ramp_time (r, r', r'' are 0
+at t = 0 and r = 1, r' = r'' = 0 at ramp_time, so rate and acceleration stay continuous; the
+rates and accelerations below include the ramp's terms). ``ramp_time = 0`` is the paper's
+reference (``Scenario.without_ramp()``), against which every run is scored.
+
 Silicone scaling. The paper (section IV) says: the silicone arm's L, r_p, r_d are 10x the
 hydrogel arm's, and "the reference control inputs for the silicone arm were the same as the
 inputs defined for the hydrogel-based arm, except with amplitudes 10 times larger and, in the case
@@ -76,7 +83,9 @@ DURATIONS: dict[str, float] = {"bending": 120.0, "torsion": 120.0, "shear": 12.0
 #: Undeformed strain x* = (v*, u*).
 UNDEFORMED_STRAIN = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
-_OVERRIDES = ("amplitude_scale", "frequency_scale", "duration")
+_OVERRIDES = ("amplitude_scale", "frequency_scale", "duration", "ramp_time")
+#: Default ramp-in of the published reference, s (module docstring).
+DEFAULT_RAMP_TIME = 2.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -199,7 +208,8 @@ class Scenario:
 
     name: one of SCENARIOS; duration: s; arm: the ArmDescription with the scenario's taper
     (uniform for shear); frequency: omega, rad/s; amplitude_scale: multiplier of the reference's
-    deviation from the undeformed strain (module docstring).
+    deviation from the undeformed strain; ramp_time: s of the ramp-in from the undeformed strain
+    (0: none; module docstring).
     """
 
     name: str
@@ -208,6 +218,7 @@ class Scenario:
     frequency: float
     amplitude_scale: float
     _profile: Profile = field(repr=False, compare=False, default=None)
+    ramp_time: float = 0.0
 
     def __post_init__(self) -> None:
         _check_name(self.name)
@@ -240,7 +251,54 @@ class Scenario:
         if t.ndim > 1:
             raise ValueError(f"times must be a scalar or 1-D, got shape {t.shape}")
         tt = t[:, None] if t.ndim == 1 else t
-        return self._profile(tt, k, self)
+        return self._ramped(tt, *self._profile(tt, k, self))
+
+    def _ramped(self, t, x, xt, xtt):
+        """Apply the ramp-in (module docstring) to strain, rate, acceleration at times t."""
+        if self.ramp_time <= 0.0:
+            return x, xt, xtt
+        tr = self.ramp_time
+        tau = np.clip(np.asarray(t, dtype=float) / tr, 0.0, 1.0)
+        inside = tau < 1.0
+        r = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+        r1 = np.where(inside, 30.0 * tau**2 * (1.0 - tau) ** 2 / tr, 0.0)
+        r2 = np.where(inside, 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / tr**2, 0.0)
+        r, r1, r2 = (np.asarray(a)[..., None] for a in (r, r1, r2))
+        d = x - UNDEFORMED_STRAIN
+        return (UNDEFORMED_STRAIN + r * d, r * xt + r1 * d, r * xtt + 2.0 * r1 * xt + r2 * d)
+
+    def without_ramp(self) -> "Scenario":
+        """The paper's reference (no ramp-in): what runs are scored against."""
+        return self if self.ramp_time == 0.0 else dataclasses.replace(self, ramp_time=0.0)
+
+    def strain_field(self, t, s) -> np.ndarray:
+        """The reference strain [vx, vy, vz, ux, uy, uz] (1, 1/m) as a continuous function of arc
+        length ``s`` (m, shape (M,), each in [0, L]) at time ``t`` (s, scalar or shape (T,)).
+
+        Returns (M, 6), or (T, M, 6) for times (T,). The same formulas as :meth:`evaluate` with a
+        fractional node index k = s/ds; equal to evaluate() at the nodes s = j ds (k within 1e-12
+        of an integer is taken as that integer, so the node values are bit-identical). Bending
+        jumps at s = L/2: s <= L/2 takes the k <= N/2 branch, as node N/2 (the last node of the
+        arm's first half) does; an integrator must treat [0, L/2] and [L/2, L] separately.
+        """
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if s.ndim != 1 or s.size == 0:
+            raise ValueError(f"s must be a non-empty 1-D array of arc lengths, got shape {s.shape}")
+        length = self.arm.length
+        if not np.all(np.isfinite(s)) or np.any(s < -1e-12 * length) or np.any(
+                s > length * (1.0 + 1e-12)):
+            raise ValueError(f"s must be in [0, L = {length}] m, got {s.min()}..{s.max()}")
+        t = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(t)):
+            raise ValueError("t must be finite")
+        if t.ndim > 1:
+            raise ValueError(f"t must be a scalar or 1-D, got shape {t.shape}")
+        k = s / self.arm.ds
+        nearest = np.round(k)
+        k = np.where(np.abs(k - nearest) <= 1e-12 * np.maximum(1.0, nearest), nearest, k)
+        tt = t[:, None] if t.ndim == 1 else t
+        strain, _, _ = self._ramped(tt, *self._profile(tt, k, self))
+        return strain
 
     def area_scale(self, t, nodes) -> np.ndarray:
         """A/A0 = 1/|v_bar| at time t (s) for nodes (n,): shape (n,) (or (T, n) for times (T,))."""
@@ -301,7 +359,9 @@ def get_scenario(name: str, arm: ArmDescription, **overrides) -> Scenario:
     """The scenario ``name`` (one of SCENARIOS) on ``arm``.
 
     overrides: amplitude_scale (dimensionless; default from default_amplitude_scale),
-    frequency_scale (multiplies the paper's omega; default 1), duration (s).
+    frequency_scale (multiplies the paper's omega; default 1), duration (s), ramp_time (s of the
+    ramp-in; default 0, the paper's reference: the nodes and the in-process loop pass
+    DEFAULT_RAMP_TIME for a run that starts at rest).
     """
     _check_name(name)
     unknown = sorted(set(overrides) - set(_OVERRIDES))
@@ -311,10 +371,13 @@ def get_scenario(name: str, arm: ArmDescription, **overrides) -> Scenario:
     amplitude = default_amplitude_scale(name, arm) if amplitude is None else float(amplitude)
     frequency_scale = float(overrides.get("frequency_scale", 1.0))
     duration = float(overrides.get("duration", DURATIONS[name]))
+    ramp_time = float(overrides.get("ramp_time", 0.0))
     for key, value in (("amplitude_scale", amplitude), ("frequency_scale", frequency_scale),
                        ("duration", duration)):
         if not math.isfinite(value) or value <= 0.0:
             raise ValueError(f"{key} must be finite and > 0, got {value}")
+    if not (math.isfinite(ramp_time) and ramp_time >= 0.0):
+        raise ValueError(f"ramp_time must be finite and >= 0 s, got {ramp_time}")
     if name == "extension" and amplitude >= 2.0:
         raise ValueError(f"extension amplitude_scale must be < 2 (vz = 1 - 0.5 scale at its "
                          f"minimum must stay > 0), got {amplitude}")
@@ -326,4 +389,4 @@ def get_scenario(name: str, arm: ArmDescription, **overrides) -> Scenario:
         omega = 2.0 * math.pi / 120.0
     return Scenario(name=name, duration=duration, arm=scenario_arm,
                     frequency=omega * frequency_scale, amplitude_scale=amplitude,
-                    _profile=_PROFILES[name])
+                    _profile=_PROFILES[name], ramp_time=ramp_time)

@@ -2,8 +2,9 @@
 
 A :class:`SegmentController` is built from its own :class:`SegmentDescription` alone (its nodes'
 undeformed radii, the material, tau, dt, the BDF parameter and the actuation model). Gains at each
-node come from that node's own current cross-section: A = area_scale * pi r^2 and I, J scale with
-area_scale^2 (the scenarios' isovolumetric rule; area_scale comes with the reference). All arrays
+node come from that node's own current cross-section, which the controller computes from its own
+*measured* stretch, as the plant's incompressible section does: A = pi r^2 / |v| and I, J scale
+with (A/A0)^2 (no reference, no other segment). All arrays
 have one row per node of the segment, 6 columns: strains x = (v, u) = ``[vx, vy, vz, ux, uy, uz]``
 (1, 1/m) and actuation a = ``[fx, fy, fz, mx, my, mz]`` in the local frame.
 
@@ -352,11 +353,16 @@ class SegmentController:
         if area.shape != (n,) or not np.all(np.isfinite(area)) or np.any(area <= 0.0):
             raise ValueError(f"{name}.area_scale must be ({n},), finite and > 0")
 
-    def _law(self, feedforward, feedback) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(offset, strain_gain, rate_gain) with the feedforward terms from ``feedforward``
-        (whose sections set the gains: they are the sections when the actuation acts) and the
-        PD set point from ``feedback``."""
-        mats = self.matrices(feedforward.area_scale)
+    @staticmethod
+    def measured_area_scale(strain: np.ndarray) -> np.ndarray:
+        """(n,) A/A0 = 1/|v| of an incompressible section from a measured strain (n, 6)."""
+        return 1.0 / np.linalg.norm(np.asarray(strain, dtype=float)[:, :3], axis=1)
+
+    def _law(self, feedforward, feedback, area_scale) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(offset, strain_gain, rate_gain) with the feedforward terms from ``feedforward``, the
+        PD set point from ``feedback`` and the sections of area_scale (n,) (the measured
+        stretch's: the sections the plant has while the actuation acts)."""
+        mats = self.matrices(area_scale)
         ff_rate = self._rate(feedforward)
         fb_rate = ff_rate if feedback is feedforward else self._rate_at(feedback)
         offset = mats.acceleration * np.asarray(feedforward.strain_accel, dtype=float)
@@ -400,19 +406,24 @@ class SegmentController:
         """The law at reference.t as a = offset - strain_gain * x - rate_gain * x_t.
 
         strain_now, reference_now: the segment's measured strain (n, 6) and its reference at the
-        previous step t_i, for the integral term (needed only when i1 or i2 > 0).
+        previous step t_i, for the integral term and the sections (A/A0 = 1/|v| of strain_now).
+        Without strain_now the sections are those of the reference strain (an arm held on it).
 
         reference: the reference at the time of the solve the actuation acts in (t_{i+1}).
         Returns offset (n, 6) (N, N m or N/m, N m/m), strain_gain (n, 6) (N, N m^2), rate_gain
-        (n, 6) (N s, N m^2 s); strain_gain = p K and rate_gain = v B of the reference's sections.
+        (n, 6) (N s, N m^2 s); strain_gain = p K and rate_gain = v B of those sections.
         """
         self._check_reference("reference", reference)
         if strain_now is not None:
             if reference_now is None:
                 raise ValueError("strain_now needs its reference_now (the reference at t_i)")
             self._check_reference("reference_now", reference_now)
-            self._integrate(_as_state("strain_now", strain_now, self.n_nodes), reference_now)
-        return self._law(reference, reference)
+            x = _as_state("strain_now", strain_now, self.n_nodes)
+            self._integrate(x, reference_now)
+            area = self.measured_area_scale(x)
+        else:
+            area = np.asarray(reference.area_scale, dtype=float)
+        return self._law(reference, reference, area)
 
     def command(self, strain, strain_rate, reference_now: "SegmentReference",
                 reference_next: "SegmentReference") -> np.ndarray:
@@ -420,7 +431,7 @@ class SegmentController:
 
         strain, strain_rate: (n, 6) this segment's state at t_i (1, 1/m; per s);
         reference_now: the reference at t_i (PD set point); reference_next: at t_{i+1}
-        (feedforward and the sections the gains use).
+        (feedforward). The sections come from the measured stretch of ``strain``.
         """
         if self._timing != "sampled":
             raise RuntimeError("command() is the sampled-timing law; in implicit timing pass "
@@ -441,5 +452,6 @@ class SegmentController:
                 self.reset(reference_now)
                 self._history_restarts += 1
         self._integrate(x, reference_now)
-        offset, strain_gain, rate_gain = self._law(reference_next, reference_now)
+        offset, strain_gain, rate_gain = self._law(reference_next, reference_now,
+                                                   self.measured_area_scale(x))
         return offset - strain_gain * x - rate_gain * xt

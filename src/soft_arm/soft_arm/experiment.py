@@ -23,10 +23,11 @@ import numpy as np
 from arm_interface.config import load_arm
 from arm_interface.description import ArmDescription
 from cosserat_sim.simulator import RodSimulator
-from reference_gen.scenarios import SCENARIOS, get_scenario
+from reference_gen.scenarios import DEFAULT_RAMP_TIME, SCENARIOS, SegmentReference, get_scenario
 from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS, ControlGains, SegmentController
 
-from .metrics import nrmse, nrmse_by_segment
+from .metrics import default_settling_time, nrmse, nrmse_by_segment
+from .shape import off_axis_rms, shape_metrics
 
 TIMINGS: tuple[str, ...] = ("implicit", "sampled")
 #: rest: the arm hangs in passive static equilibrium (gravity, zero actuation) at t_0, as hardware
@@ -50,6 +51,7 @@ class RunSettings:
     amplitude_scale: float | None = None  #: None: the scenario's own (silicone x10)
     initial: str = "rest"  #: one of INITIAL_CONDITIONS
     settling_time: float | None = None  #: s skipped by the scored metrics; None: the default
+    ramp_time: float | None = None  #: s of the reference's ramp-in; None: 2 s from rest, else 0
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -63,6 +65,15 @@ class RunSettings:
                              f"{INITIAL_CONDITIONS}")
         if self.settling_time is not None and not self.settling_time >= 0:
             raise ValueError(f"settling_time must be >= 0 s, got {self.settling_time}")
+        if self.ramp_time is not None and not self.ramp_time >= 0:
+            raise ValueError(f"ramp_time must be >= 0 s, got {self.ramp_time}")
+
+    @property
+    def resolved_ramp_time(self) -> float:
+        """s of the ramp-in the reference node publishes (DEFAULT_RAMP_TIME from rest)."""
+        if self.ramp_time is not None:
+            return float(self.ramp_time)
+        return DEFAULT_RAMP_TIME if self.initial == "rest" else 0.0
 
 
 @dataclass
@@ -79,43 +90,100 @@ class RunResult:
     iterations: np.ndarray  #: (T,) solver iterations per step (0 at t_0)
     residuals: np.ndarray  #: (T,) final scaled residual per step
     wall_time: float = 0.0  #: s
+    quaternions: np.ndarray | None = None  #: (T, N+1, 4) (w, x, y, z), local -> global
+    mass: np.ndarray | None = None  #: (T,) total mass of the plant, kg
+    scenario: object = None  #: the reference_gen Scenario (for the reference backbone)
+
+    @property
+    def settling_time(self) -> float:
+        """s skipped by the scored metrics (settings.settling_time or the default)."""
+        if self.settings.settling_time is not None:
+            return float(self.settings.settling_time)
+        return default_settling_time(float(self.time[-1]), self.settings.initial)
 
     def metrics(self) -> dict:
-        """metrics.json content: NRMSE per component and node, settings, solver statistics."""
-        nodes = np.arange(1, self.arm.n_nodes + 1)
-        # t_0 is the initial condition, not a controlled sample
-        per = nrmse(self.strain[1:, 1:], self.reference[1:, 1:], nodes)
-        seg = nrmse_by_segment(self.strain[1:, 1:], self.reference[1:, 1:], nodes,
-                               self.arm.segment_of_node)
-        it = self.iterations[1:]
-        return {
-            "nrmse_percent": {c: v.mean_percent for c, v in per.items()},
-            "nrmse_percent_per_node": {c: v.as_dict()["per_node_percent"] for c, v in per.items()},
-            "nrmse_percent_per_segment": {str(k): v for k, v in seg.items()},
-            "settings": settings_dict(self.settings, self.arm),
+        """metrics.json content (DESIGN.md section 5): the paper's NRMSE per component and node
+        after the settling time, and over the whole run; the shape errors; the off-axis RMS; the
+        mass drift; settings; solver statistics."""
+        return run_metrics(self)
+
+    def save(self, out_dir: Path) -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        extra = {} if self.quaternions is None else {"quaternions": self.quaternions}
+        if self.mass is not None:
+            extra["mass"] = self.mass
+        np.savez_compressed(out_dir / "timeseries.npz", time=self.time, strain=self.strain,
+                            reference=self.reference, actuation=self.actuation,
+                            positions=self.positions, iterations=self.iterations,
+                            residuals=self.residuals, **extra)
+        (out_dir / "metrics.json").write_text(json.dumps(self.metrics(), indent=2))
+
+
+def scored_metrics(time, strain, reference, positions, quaternions, mass, arm: ArmDescription,
+                   scenario, settling_time: float) -> dict:
+    """The tracking metrics of one run, live or from a bag.
+
+    time (T,) s with t_0 = time[0] the initial condition (not scored); strain, reference
+    (T, N+1, 6); positions (T, N+1, 3) m; quaternions (T, N+1, 4) or (T, 4) of the tip, or None;
+    mass (T,) kg or None; settling_time s. Returns nrmse_percent (after settling_time, the paper's
+    metric), nrmse_percent_whole_run, per node and per segment (after settling), shape (after
+    settling) and shape_whole_run, off_axis_rms (after settling), mass_drift_relative.
+    """
+    nodes = np.arange(1, arm.n_nodes + 1)
+    time = np.asarray(time, dtype=float)
+    controlled = slice(1, None)
+    scored = np.flatnonzero(time[1:] >= time[0] + settling_time - 1e-9 * arm.dt) + 1
+    if scored.size == 0:
+        raise ValueError(f"no samples after the settling time {settling_time} s (the run ends "
+                         f"at {time[-1]} s)")
+    x, ref = strain[:, controlled], reference[:, controlled]
+    whole = nrmse(x[1:], ref[1:], nodes)
+    per = nrmse(x[scored], ref[scored], nodes)
+    seg = nrmse_by_segment(x[scored], ref[scored], nodes, arm.segment_of_node)
+    out = {
+        "nrmse_percent": {c: v.mean_percent for c, v in per.items()},
+        "nrmse_percent_whole_run": {c: v.mean_percent for c, v in whole.items()},
+        "nrmse_percent_per_node": {c: v.as_dict()["per_node_percent"] for c, v in per.items()},
+        "nrmse_percent_per_segment": {str(k): v for k, v in seg.items()},
+        "off_axis_rms": off_axis_rms(x[scored], ref[scored]),
+    }
+    if quaternions is not None and scenario is not None:
+        out["shape"] = shape_metrics(scenario, time[scored], positions[scored],
+                                     np.asarray(quaternions)[scored])
+        out["shape_whole_run"] = shape_metrics(scenario, time[1:], positions[1:],
+                                               np.asarray(quaternions)[1:])
+    if mass is not None:
+        m = np.asarray(mass, dtype=float)
+        out["mass_drift_relative"] = float(np.max(np.abs(m - m[0])) / m[0])
+    return out
+
+
+def run_metrics(result: "RunResult") -> dict:
+    """metrics.json of an in-process run (RunResult.metrics)."""
+    m = scored_metrics(result.time, result.strain, result.reference, result.positions,
+                       result.quaternions, result.mass, result.arm, result.scenario,
+                       result.settling_time)
+    it = result.iterations[1:]
+    settings = settings_dict(result.settings, result.arm)
+    settings["settling_time_s"] = result.settling_time
+    m.update({
+            "settings": settings,
             "solver": {
                 "steps": int(it.size),
                 "mean_iterations": float(it.mean()) if it.size else 0.0,
                 "max_iterations": int(it.max()) if it.size else 0,
-                "max_residual": float(self.residuals[1:].max()) if it.size else 0.0,
+                "max_residual": float(result.residuals[1:].max()) if it.size else 0.0,
             },
-            "wall_time_s": self.wall_time,
-            "steps_per_s": float(it.size / self.wall_time) if self.wall_time > 0 else None,
-        }
-
-    def save(self, out_dir: Path) -> None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out_dir / "timeseries.npz", time=self.time, strain=self.strain,
-                            reference=self.reference, actuation=self.actuation,
-                            positions=self.positions, iterations=self.iterations,
-                            residuals=self.residuals)
-        (out_dir / "metrics.json").write_text(json.dumps(self.metrics(), indent=2))
+            "wall_time_s": result.wall_time,
+            "steps_per_s": float(it.size / result.wall_time) if result.wall_time > 0 else None,
+    })
+    return m
 
 
 def settings_dict(settings: RunSettings, arm: ArmDescription) -> dict:
     d = asdict(settings)
     d.update(n_nodes=arm.n_nodes, dt=arm.dt, arm_name=arm.name,
-             damping_time_s=arm.resolved_damping_time)
+             damping_time_s=arm.resolved_damping_time, ramp_time_s=settings.resolved_ramp_time)
     return d
 
 
@@ -130,10 +198,12 @@ class ClosedLoop:
             base = base.replace(n_nodes=settings.n_nodes)
         if settings.dt is not None:
             base = base.replace(dt=settings.dt)
-        kwargs = {}
+        kwargs = {"ramp_time": settings.resolved_ramp_time}
         if settings.amplitude_scale is not None:
             kwargs["amplitude_scale"] = settings.amplitude_scale
+        #: what the controllers track (ramped in) and what the run is scored against (the paper's)
         self.scenario = get_scenario(settings.scenario, base, **kwargs)
+        self.scored_scenario = self.scenario.without_ramp()
         self.arm: ArmDescription = self.scenario.arm
         self.settings = settings
         self.duration = settings.duration if settings.duration is not None else self.scenario.duration
@@ -152,26 +222,44 @@ class ClosedLoop:
             # implicit law can, since a sampled local controller does not know its orientation
             self.sim.set_environment_compensation(settings.timing == "implicit")
         self._ref_now = [self.scenario.reference(0.0, np.asarray(c.nodes)) for c in self.controllers]
-        self._start_on_reference()
-
-    def _start_on_reference(self) -> None:
-        """Initial condition: the arm at rest, held by its controllers at the reference of t_0.
-
-        Every controller's BDF reference history starts at rest on that sample, so plant and
-        controllers agree that nothing moved before t_0 (a failed segment holds nothing).
-        """
-        for k, (ctl, ref) in enumerate(zip(self.controllers, self._ref_now), start=1):
-            rows = np.asarray(ctl.nodes)
-            holder = SegmentController(self.arm.segment(k), self.settings.gains, "implicit")
-            holder.reset(ref)
-            a, p, d = holder.affine_law(ref)
-            if k == self.settings.fail_segment:
-                a, p, d = 0.0, 0.0, 0.0
-            self.offset[rows], self.strain_gain[rows], self.rate_gain[rows] = a, p, d
+        for ctl, ref in zip(self.controllers, self._ref_now):
+            # the reference history starts at rest on t_0 (the controllers know nothing earlier)
             ctl.reset(ref)
+        if settings.initial == "reference":
+            self._start_on_reference()
+        else:
+            self._start_at_rest()
+
+    def _start_at_rest(self) -> None:
+        """Initial condition as hardware starts: zero actuation, the arm at rest in its passive
+        static equilibrium (its own weight, buoyancy)."""
         self.sim.set_actuation(self.offset, self.strain_gain, self.rate_gain)
-        self.sim.set_area_scale(self.scenario.area_scale(0.0, self.all_nodes))
         self.sim.solve_static()
+
+    def _start_on_reference(self, max_rounds: int = 50) -> None:
+        """The paper's initial condition (in-process only): the arm at rest, held on the reference
+        of t_0 by an implicit hold law of every controller's gains (a failed segment holds
+        nothing). The plant's sections follow its own stretch, so hold and sections are iterated
+        to a fixed point (the sections from the equilibrium's stretch, the hold from those)."""
+        for _ in range(max_rounds):
+            before = self.sim.area_scale
+            strain = self.sim.strains
+            for k, (ctl, ref) in enumerate(zip(self.controllers, self._ref_now), start=1):
+                rows = np.asarray(ctl.nodes)
+                if k == self.settings.fail_segment:
+                    self.offset[rows], self.strain_gain[rows], self.rate_gain[rows] = 0.0, 0.0, 0.0
+                    continue
+                held = SegmentReference(ref.t, ref.nodes, ref.strain, ref.strain_rate,
+                                        ref.strain_accel,
+                                        SegmentController.measured_area_scale(strain[rows]))
+                holder = SegmentController(self.arm.segment(k), self.settings.gains, "implicit")
+                holder.reset(held)
+                a, p, d = holder.affine_law(held)
+                self.offset[rows], self.strain_gain[rows], self.rate_gain[rows] = a, p, d
+            self.sim.set_actuation(self.offset, self.strain_gain, self.rate_gain)
+            self.sim.solve_static()
+            if np.max(np.abs(self.sim.area_scale - before)) < 1e-13:
+                break
 
     def time_of(self, i: int) -> float:
         return i * self.arm.dt
@@ -201,7 +289,6 @@ class ClosedLoop:
             self.sim.set_actuation(self.offset, self.strain_gain, self.rate_gain)
         else:
             self.sim.set_actuation(self.offset)
-        self.sim.set_area_scale(self.scenario.area_scale(t_next, self.all_nodes))
         report = self.sim.step()
         self._ref_now = ref_next
         self.step_index += 1
@@ -215,7 +302,8 @@ class ClosedLoop:
         return self.offset.copy()
 
     def whole_reference(self, t: float) -> np.ndarray:
-        return self.scenario.reference(t, self.all_nodes).strain
+        """(N+1, 6) the paper's reference at t (s), nodes 0..N: what the run is scored against."""
+        return self.scored_scenario.reference(t, self.all_nodes).strain
 
 
 def run(settings: RunSettings, progress: bool = False) -> RunResult:
@@ -227,9 +315,12 @@ def run(settings: RunSettings, progress: bool = False) -> RunResult:
     reference = np.zeros((T, n + 1, 6))
     actuation = np.zeros((T, n + 1, 6))
     positions = np.zeros((T, n + 1, 3))
+    quaternions = np.zeros((T, n + 1, 4))
+    mass = np.zeros(T)
     iterations = np.zeros(T, dtype=int)
     residuals = np.zeros(T)
     strain[0], reference[0], positions[0] = loop.sim.strains, loop.whole_reference(0.0), loop.sim.positions
+    quaternions[0], mass[0] = loop.sim.quaternions, loop.sim.total_mass
     bar = _progress(T - 1, f"{settings.scenario}/{loop.arm.name}/{settings.actuation}/"
                            f"{settings.timing}") if progress else None
     start = wallclock.perf_counter()
@@ -239,6 +330,7 @@ def run(settings: RunSettings, progress: bool = False) -> RunResult:
         reference[i] = loop.whole_reference(time[i])
         actuation[i] = loop.applied_actuation()
         positions[i] = loop.sim.positions
+        quaternions[i], mass[i] = loop.sim.quaternions, loop.sim.total_mass
         iterations[i], residuals[i] = report.iterations, report.residual
         if bar is not None:
             bar.update(1)
@@ -246,7 +338,7 @@ def run(settings: RunSettings, progress: bool = False) -> RunResult:
     if bar is not None:
         bar.close()
     return RunResult(settings, loop.arm, time, strain, reference, actuation, positions,
-                     iterations, residuals, wall)
+                     iterations, residuals, wall, quaternions, mass, loop.scored_scenario)
 
 
 def _progress(total: int, desc: str):

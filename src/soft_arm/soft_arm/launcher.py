@@ -10,6 +10,19 @@ simulator exits) or on Ctrl-C every process is stopped by PID: SIGINT, then SIGT
 after a timeout each. Then ``soft_arm.report.write_report(bag, out)`` writes metrics.json and the
 figures from the bag alone.
 
+The plant is given the arm parameters and the step count only (arm_interface.ros_params), the
+controllers the arm parameters and their gains, the reference node the scenario; the launcher
+resolves what the scenario implies for the arm (the shear scenario's uniform arm: ``tip_radius``)
+and the duration, and passes them to every node. Each run draws a key
+(arm_interface.command_auth): the simulator gets the run key, controller k its own segment key,
+through the environment, so a process outside the run cannot steer a segment.
+
+Exit status: 0 when the simulator finished, every node exited cleanly and the bag holds every
+sample (n_steps + 1 states per segment, and as many backbones), or on Ctrl-C (a clean stop, the
+bag closed, no report); 1 when the simulator failed; 2 for a bad setting; 3 when the report
+failed or no bag was written; 4 when the bag is incomplete or another node failed (its log is
+named); 5 when a required node exited during start-up.
+
 Output directory layout (``--out DIR``): ``DIR/bag`` (rosbag2 MCAP), ``DIR/metrics.json`` and
 figures (the report), ``DIR/logs/<node>.log`` (each process's stdout and stderr).
 """
@@ -71,6 +84,8 @@ class LaunchSettings:
     simulator_params: dict = field(default_factory=dict)
     kill_segment: int = 0  #: fault drill: SIGKILL this segment's controller (0: none) ...
     kill_at_s: float = 0.0  #: ... once the simulator reports sim time >= this (s)
+    ramp_time: float | None = None  #: s of the reference's ramp-in; None: the default (rest start)
+    authenticate: bool = True  #: run key for the simulator and the controllers (own driver only)
 
 
 @dataclass
@@ -130,12 +145,18 @@ def _ros_args(node: str, namespace: str, params: dict) -> list[str]:
     return out
 
 
-def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None) -> list[tuple[str, list[str]]]:
-    """(name, argv) of every process of the run, in start order (the simulator or driver last)."""
+def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None,
+                  resolved: dict | None = None) -> list[tuple[str, list[str]]]:
+    """(name, argv) of every process of the run, in start order (the simulator or driver last).
+    ``resolved``: what check_settings derived from the scenario (duration s, tip_radius m);
+    computed here when not given."""
     py = sys.executable
-    shared = {"executor": s.executor, "arm": s.arm, "scenario": s.scenario, "actuation": s.actuation,
-              "n_nodes": int(s.n_nodes), "dt": float(s.dt),
-              "amplitude_scale": float(s.amplitude_scale), "namespace": s.namespace}
+    if resolved is None:
+        resolved = resolve_settings(s)
+    arm_params = {"arm": s.arm, "actuation": s.actuation, "n_nodes": int(s.n_nodes),
+                  "dt": float(s.dt), "tip_radius": float(resolved["tip_radius"]),
+                  "namespace": s.namespace}
+    ex = {"executor": s.executor}
     ns = s.namespace or "/"
     from segment_controller.law import DEFAULT_GAINS
 
@@ -146,20 +167,24 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None) -> l
             "recorder", ns, {"output": str(bag_dir), "namespace": s.namespace,
                              "arm.n_segments": int(n_segments), "use_sim_time": True})))
     cmds.append(("reference", [py, "-m", REFERENCE_MODULE] + _ros_args(
-        "reference", ns, {**shared, "duration": float(s.duration),
+        "reference", ns, {**ex, **arm_params, "scenario": s.scenario,
+                          "amplitude_scale": float(s.amplitude_scale),
+                          **({} if s.ramp_time is None else {"ramp_time": float(s.ramp_time)}),
+                          "duration": float(resolved["duration"]),
                           "horizon_s": float(s.reference_horizon_s),
                           "use_sim_time": True})))
     for k in range(1, n_segments + 1):
         name = f"segment_controller_{k}"
         cmds.append((name, [py, "-m", CONTROLLER_MODULE] + _ros_args(
-            name, ns, {**shared, "segment": k, **gains, "use_sim_time": True})))
+            name, ns, {**ex, **arm_params, "segment": k, **gains, "use_sim_time": True})))
     wait = [f"segment_controller_{k}" for k in range(1, n_segments + 1)]
     if bag_dir is not None:
         wait.append("recorder")
-    sim_params = {**shared, "mode": s.mode, "timing": s.timing, "duration": float(s.duration),
+    sim_params = {**ex, **arm_params, "mode": s.mode, "timing": s.timing,
+                  "duration": float(resolved["duration"]),
                   "command_timeout_s": float(s.command_timeout_s),
                   "startup_timeout_s": float(s.startup_timeout_s),
-                  "wait_for_subscribers": wait, **gains,
+                  "wait_for_subscribers": wait,
                   **({"progress_period_s": 0.05} if s.kill_segment else {}),
                   **s.simulator_params}
     driver = [py, "-m", SIMULATOR_MODULE] if s.driver is None else shlex.split(s.driver)
@@ -167,19 +192,29 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None) -> l
     return cmds
 
 
+def resolve_settings(s: LaunchSettings) -> dict:
+    """What the scenario implies for the nodes that do not know it: ``duration`` (s) and the
+    arm's ``tip_radius`` (m; 0 = the preset's, the shear scenario's uniform arm otherwise)."""
+    from reference_gen.ros import RunParameters, run_scenario, scenario_tip_radius
+
+    p = RunParameters(arm=s.arm, scenario=s.scenario, actuation=s.actuation,
+                      n_nodes=int(s.n_nodes), dt=float(s.dt),
+                      amplitude_scale=float(s.amplitude_scale), namespace=s.namespace,
+                      **({} if s.ramp_time is None else {"ramp_time": float(s.ramp_time)}))
+    scenario = run_scenario(p)
+    return {"duration": float(s.duration) if s.duration > 0.0 else float(scenario.duration),
+            "tip_radius": scenario_tip_radius(p), "arm": scenario.arm}
+
+
 def check_settings(s: LaunchSettings):
     """Validate what the nodes will be given, exactly as they will (reference_gen.ros.run_scenario,
     the gain checks of segment_controller.ros.declare_gain_parameters), so a bad setting fails
     here before any process starts. Returns the run's arm. Raises ConfigError (one line)."""
     from arm_interface.config import ParameterError
-    from reference_gen.ros import RunParameters, run_scenario
     from segment_controller.law import DEFAULT_GAINS
     from segment_controller.ros import check_gains
 
-    arm = run_scenario(RunParameters(arm=s.arm, scenario=s.scenario, actuation=s.actuation,
-                                     n_nodes=int(s.n_nodes), dt=float(s.dt),
-                                     amplitude_scale=float(s.amplitude_scale),
-                                     namespace=s.namespace)).arm
+    arm = resolve_settings(s)["arm"]
     check_gains(s.gains_preset or DEFAULT_GAINS, s.gains)
     for name, value in (("duration", s.duration), ("reference_horizon_s", s.reference_horizon_s)):
         if not value >= 0.0:
@@ -200,6 +235,7 @@ class Launch:
         self.progress = (0, 0, None)  # done, total, steps/s
         self.lock = threading.Lock()
         self.interrupted = False
+        self.started_seen = False
         self._last_print = 0.0
 
     def _env(self) -> dict[str, str]:
@@ -244,7 +280,9 @@ class Launch:
                     with self.lock:
                         self.progress = (int(m.group(1)), int(m.group(2)), float(m.group(3)))
                     self._show_progress()
-                elif line.startswith(("started", "finished", "error")):
+                elif line.startswith(("started", "finished", "error", "stopped")):
+                    if line.startswith("started"):
+                        self.started_seen = True
                     self._say(f"simulator: {line}")
 
     def _show_progress(self) -> None:
@@ -263,6 +301,8 @@ class Launch:
             if not alive:
                 return
             for c in alive:
+                if sig != signal.SIGINT:
+                    c.escalated = True  # type: ignore[attr-defined]
                 try:
                     os.kill(c.proc.pid, sig)
                 except ProcessLookupError:
@@ -291,9 +331,24 @@ class Launch:
             if c.name == f"segment_controller_{s.kill_segment}" and c.proc.poll() is None:
                 os.kill(c.proc.pid, signal.SIGKILL)
                 c.reported = True  # type: ignore[attr-defined]
+                c.killed_by_drill = True  # type: ignore[attr-defined]
                 self.killed = (done, t)
                 self._say(f"fault drill: SIGKILL {c.name} (pid {c.proc.pid}) at step {done}, "
                           f"t = {t:.3f} s")
+
+    def _child_env(self, name: str, env: dict[str, str], run_key: str | None) -> dict[str, str]:
+        from arm_interface import command_auth
+
+        out = {k: v for k, v in env.items()
+               if k not in (command_auth.RUN_KEY_ENV, command_auth.SEGMENT_KEY_ENV)}
+        if run_key is None:
+            return out
+        if name == "simulator":
+            out[command_auth.RUN_KEY_ENV] = run_key
+        elif name.startswith("segment_controller_"):
+            k = int(name.rsplit("_", 1)[1])
+            out[command_auth.SEGMENT_KEY_ENV] = command_auth.segment_key(run_key, k).hex()
+        return out
 
     def run(self) -> LaunchResult:
         s = self.s
@@ -305,7 +360,9 @@ class Launch:
             raise ValueError("a distributed run uses sampled timing (implicit timing puts the law "
                              "inside the solver: run it in-process with `soft-arm run`)")
         arm = check_settings(s)  # every parameter, before any process starts
+        resolved = resolve_settings(s)
         self._dt = arm.dt
+        n_steps = int(round(resolved["duration"] / arm.dt))
         if s.kill_segment and not 1 <= s.kill_segment <= arm.n_segments:
             raise ValueError(f"--kill-segment must be in 1..{arm.n_segments}, got {s.kill_segment}")
         out = Path(s.out)
@@ -316,20 +373,27 @@ class Launch:
         if bag is not None and bag.exists():
             raise FileExistsError(f"{bag} exists: choose another --out or remove it")
         env = self._env()
+        from arm_interface import command_auth
+
+        run_key = command_auth.new_run_key() if s.authenticate and s.driver is None else None
         t0 = time.monotonic()
         sim = None
         code = None
+        failures: list[str] = []  #: one line per node that failed
+        startup_failed = False
         previous = signal.getsignal(signal.SIGINT)
+        previous_term = signal.getsignal(signal.SIGTERM)
 
-        def on_sigint(signum, frame):
+        def on_signal(signum, frame):
             self.interrupted = True
 
-        signal.signal(signal.SIGINT, on_sigint)
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
         try:
             self._say(f"{s.scenario} on {s.arm} ({s.mode}), ROS_DOMAIN_ID="
                       f"{env.get('ROS_DOMAIN_ID', '0')}, logs in {logs}")
-            for name, argv in node_commands(s, arm.n_segments, bag):
-                child = self._start(name, argv, env, logs)
+            for name, argv in node_commands(s, arm.n_segments, bag, resolved):
+                child = self._start(name, argv, self._child_env(name, env, run_key), logs)
                 if name == "simulator":
                     sim = child
             while not self.interrupted:
@@ -338,33 +402,66 @@ class Launch:
                     break
                 self._maybe_kill()
                 for c in self.children:
-                    if c is not sim and c.proc.poll() is not None and not getattr(c, "reported", False):
-                        c.reported = True  # type: ignore[attr-defined]
-                        self._say(f"{c.name} exited early with code {c.proc.returncode} "
-                                  f"(log: {c.log})")
+                    if c is sim or c.proc.poll() is None or getattr(c, "reported", False):
+                        continue
+                    c.reported = True  # type: ignore[attr-defined]
+                    line = f"{c.name} exited with code {c.proc.returncode} (log: {c.log})"
+                    started = self.progress[1] > 0 or self.started_seen
+                    if not started:
+                        # a required node gone before step 0: nothing can run; stop at once
+                        self._say(f"{line} during start-up: stopping the run")
+                        self._say("".join(_tail(c.log, 5)).rstrip())
+                        failures.append(line)
+                        startup_failed = True
+                        break
+                    self._say(f"{c.name} exited early with code {c.proc.returncode} "
+                              f"(log: {c.log})")
+                    if c.proc.returncode != 0:
+                        failures.append(line)
+                if startup_failed:
+                    break
                 time.sleep(0.05)
             if self.interrupted:
-                self._say("interrupted: stopping every process")
-            else:
-                # the recorder's readers may still hold the last samples: give it a moment
-                time.sleep(0.5)
+                self._say("interrupted: stopping every process (a clean stop)")
         finally:
             order = ([sim] if sim is not None else []) + \
                 [c for c in self.children if c.name not in ("simulator", "recorder")] + \
                 [c for c in self.children if c.name == "recorder"]
             self.stop([c for c in order if c is not None])
             signal.signal(signal.SIGINT, previous)
+            signal.signal(signal.SIGTERM, previous_term)
         wall = time.monotonic() - t0
         done, total, rate = self.progress
         sim_code = sim.proc.returncode if sim is not None else None
-        exit_code = 130 if self.interrupted else (sim_code if sim_code else 0)
+        for c in self.children:
+            if c is sim or getattr(c, "reported", False) or getattr(c, "killed_by_drill", False):
+                continue
+            rc = c.proc.returncode
+            if rc not in (0, None) and not (rc < 0 and getattr(c, "escalated", False)):
+                failures.append(f"{c.name} exited with code {rc} (log: {c.log})")
         if sim_code not in (0, None) and not self.interrupted:
             self._say(f"simulator exited with code {sim_code}; its log: {sim.log}")
             self._say("".join(_tail(sim.log)))
+        for line in failures:
+            self._say(f"failed: {line}")
+        if self.interrupted:
+            exit_code = 0
+        elif startup_failed:
+            exit_code = 5
+        elif sim_code:
+            exit_code = sim_code
+        else:
+            exit_code = 4 if failures else 0
         metrics = None
         report_dir = None
         if bag is not None and (bag / "metadata.yaml").exists():
-            if s.report:
+            lacking = self._check_complete(bag, arm.n_segments, n_steps, sim_code)
+            if lacking and not self.interrupted and sim_code == 0:
+                exit_code = exit_code or 4
+            if self.interrupted:
+                self._say(f"no report of an interrupted run; for the part recorded: soft-arm "
+                          f"report {bag} --allow-incomplete")
+            elif s.report:
                 # soft_arm.report is its own module (another engineer's): fail loudly if missing
                 from soft_arm.report import write_report
 
@@ -376,11 +473,40 @@ class Launch:
                 except Exception as exc:  # noqa: BLE001 - the bag is still there; say why
                     self._say(f"report failed: {type(exc).__name__}: {exc}")
                     exit_code = exit_code or 3
-        elif bag is not None:
+        elif bag is not None and not startup_failed:
             self._say(f"no bag was written at {bag} (recorder log: {logs / 'recorder.log'})")
             exit_code = exit_code or 3
         return LaunchResult(exit_code, sim_code, bag, report_dir, metrics, done, total, rate, wall,
                             logs)
+
+    def _check_complete(self, bag: Path, n_segments: int, n_steps: int,
+                        sim_code: int | None) -> list[str]:
+        """What the bag lacks (empty: complete): every segment's n_steps + 1 state samples and
+        as many backbones when the simulator finished; one line each, said here."""
+        import yaml
+
+        try:
+            meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+            counts = {t["topic_metadata"]["name"]: int(t["message_count"])
+                      for t in meta["topics_with_message_count"]}
+        except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
+            line = f"cannot read {bag / 'metadata.yaml'}: {exc}"
+            self._say(f"incomplete bag: {line}")
+            return [line]
+        from arm_interface import wire
+
+        if sim_code != 0:
+            return []  # the run stopped early: the report says where
+        want = n_steps + 1
+        topics = [wire.state_topic(k, self.s.namespace) for k in range(1, n_segments + 1)]
+        if self.s.driver is None:
+            topics.append(wire.backbone_topic(self.s.namespace))
+        short = [f"{t}: {counts.get(t, 0)} of {want}" for t in topics if counts.get(t, 0) != want]
+        if short:
+            self._say("incomplete bag: " + "; ".join(short))
+        else:
+            self._say(f"bag complete: {want} samples on each of {len(topics)} topics")
+        return short
 
 
 def _tail(path: Path, n: int = 15) -> list[str]:
@@ -403,6 +529,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--N", dest="n_nodes", type=int, default=0, help="spatial nodes (default: preset)")
     p.add_argument("--dt", type=float, default=0.0, help="time step, s (default: preset)")
     p.add_argument("--amplitude-scale", type=float, default=0.0)
+    p.add_argument("--ramp-time", type=float, default=None,
+                   help="s of the reference's ramp-in from the undeformed strain (default: "
+                        "reference_gen.scenarios.DEFAULT_RAMP_TIME; the arm starts at rest)")
     p.add_argument("--gains", default="", help="gain preset of segment_controller.law."
                    "GAIN_PRESETS (default: its DEFAULT_GAINS, as `soft-arm run`)")
     p.add_argument("--p", type=float, default=None, help="feedback gain p1 = p2")
@@ -443,7 +572,8 @@ def settings_from_args(args: argparse.Namespace) -> LaunchSettings:
     return LaunchSettings(
         scenario=args.scenario, arm=args.arm, actuation=args.actuation, timing=args.timing,
         mode=args.mode, duration=args.duration, n_nodes=args.n_nodes, dt=args.dt,
-        amplitude_scale=args.amplitude_scale, gains_preset=args.gains, gains=gains, out=args.out,
+        amplitude_scale=args.amplitude_scale, ramp_time=args.ramp_time, gains_preset=args.gains,
+        gains=gains, out=args.out,
         domain_id=args.domain_id, driver=args.driver, namespace=args.namespace,
         command_timeout_s=args.command_timeout, startup_timeout_s=args.startup_timeout,
         record=not args.no_record, report=not (args.no_report or args.no_record),
@@ -477,7 +607,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = Launch(settings).run()
     except (ValueError, FileExistsError) as exc:
-        from reference_gen.ros import EXIT_CONFIG, one_line
+        from arm_interface.ros_params import EXIT_CONFIG, one_line
 
         print(f"soft-arm launch: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_CONFIG

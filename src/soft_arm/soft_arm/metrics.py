@@ -14,6 +14,20 @@ from arm_interface.wire import ACTUATION_COMPONENTS, STRAIN_COMPONENTS  # noqa: 
 #: a reference range below this (in strain units, 1 or 1/m) counts as constant
 RANGE_FLOOR = 1e-12
 
+#: Declared settling time, s: runs start at rest (passive equilibrium), and the scored metrics
+#: skip the first SETTLING_TIME_S while the controllers bring the arm onto the reference (the
+#: integral mode's time constant is (1 + p)/i = 2 s with the default gains; 5 s is 2.5 of them).
+#: A run shorter than 6 settling times (shear, 12 s) skips its first sixth instead.
+SETTLING_TIME_S = 5.0
+
+
+def default_settling_time(duration: float, initial: str = "rest") -> float:
+    """Settling time (s) the scored metrics skip: 0 for a run started on the reference, else
+    SETTLING_TIME_S or a sixth of a shorter run (duration s)."""
+    if initial == "reference":
+        return 0.0
+    return min(SETTLING_TIME_S, duration / 6.0)
+
 
 @dataclass(frozen=True)
 class ComponentNrmse:

@@ -7,144 +7,22 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
+import os
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from arm_interface import wire
 
+from .bag_series import BagSeries, read_series  # noqa: F401 - re-exported (tests, users)
+from .completeness import check, summary
 from .metrics import nrmse, nrmse_by_segment
 
-STAMP_MATCH_S = 1e-6
-
-
-@dataclass
-class BagSeries:
-    """Time series rebuilt from a bag. T state samples, nodes 0..N (row 0: the base, no data)."""
-
-    time: np.ndarray  #: (T,) s, the state stamps
-    strain: np.ndarray  #: (T, N+1, 6); NaN where a segment's state is missing
-    reference: np.ndarray  #: (T, N+1, 6); NaN where no reference covers the sample
-    actuation: np.ndarray  #: (T, N+1, 6); the command answering each state (NaN: none)
-    positions: np.ndarray  #: (T, N+1, 3) m from the backbone topic (NaN where not recorded)
-    n_nodes: int
-    n_segments: int
-    diagnostics: list[dict]  #: key/value dicts of every /diagnostics status, in order
-    description: dict | None  #: the arm description the simulator published, if any
-    malformed_commands: int = 0  #: recorded commands that violate the wire contract
-
-
-def _t(stamp) -> float:
-    return stamp.sec + 1e-9 * stamp.nanosec
-
-
-def _duration(d) -> float:
-    return d.sec + 1e-9 * d.nanosec
-
-
-def _node_rows(names, components) -> tuple[np.ndarray, np.ndarray]:
-    parsed = wire.parse_names(list(names), components)
-    nodes = np.array([j for j, _ in parsed])
-    comps = np.array([components.index(c) for _, c in parsed])
-    return nodes, comps
-
-
-def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries:
-    """Rebuild the run's time series from a rosbag2 MCAP bag directory."""
-    from cosserat_sim.ros.bag_writer import read_bag
-
-    states: dict[float, list] = {}
-    commands: dict[float, list] = {}
-    references: list = []
-    backbone: dict[float, np.ndarray] = {}
-    diagnostics: list[dict] = []
-    description = None
-    malformed = 0
-    segments: set[int] = set()
-    for record in read_bag(bag):
-        topic, msg = record.topic, record.msg
-        parsed = wire.parse_segment_topic(topic)
-        if parsed is not None:
-            ns, k, kind = parsed
-            if ns != wire.normalize_namespace(namespace):
-                continue
-            segments.add(k)
-            if kind == "state":
-                nodes, comps = _node_rows(msg.name, wire.STRAIN_COMPONENTS)
-                states.setdefault(_t(msg.header.stamp), []).append(
-                    (nodes, comps, np.asarray(msg.position, dtype=float)))
-            elif kind == "command":
-                # the bag keeps commands as sent, bad ones included (the simulator rejected
-                # those): count them, keep the well-formed ones
-                effort = np.asarray(msg.effort, dtype=float)
-                try:
-                    nodes, comps = _node_rows(msg.name, wire.ACTUATION_COMPONENTS)
-                except wire.WireError:
-                    malformed += 1
-                    continue
-                if effort.shape != nodes.shape or not np.all(np.isfinite(effort)):
-                    malformed += 1
-                    continue
-                commands.setdefault(_t(msg.header.stamp), []).append((nodes, comps, effort))
-            else:
-                nodes, comps = _node_rows(msg.joint_names, wire.STRAIN_COMPONENTS)
-                t0 = _t(msg.header.stamp)
-                times = np.array([t0 + _duration(p.time_from_start) for p in msg.points])
-                values = np.array([np.asarray(p.positions, dtype=float) for p in msg.points])
-                references.append((nodes, comps, times, values))
-        elif topic == wire.backbone_topic(namespace):
-            backbone[_t(msg.header.stamp)] = np.array(
-                [[p.position.x, p.position.y, p.position.z] for p in msg.poses])
-        elif topic == wire.DIAGNOSTICS_TOPIC:
-            for st in msg.status:
-                d = {kv.key: kv.value for kv in st.values}
-                d.update(name=st.name, level=int.from_bytes(st.level, "little")
-                         if isinstance(st.level, bytes) else int(st.level), message=st.message,
-                         stamp=_t(msg.header.stamp))
-                diagnostics.append(d)
-        elif topic == normalize(namespace) + "/description":
-            description = json.loads(msg.data)
-    if not states:
-        raise ValueError(f"{bag}: no state messages on {namespace}/segment_<k>/state")
-    n_nodes = int(max(int(n.max()) for v in states.values() for n, _, _ in v))
-    time = np.array(sorted(states))
-    T = len(time)
-    index = {t: i for i, t in enumerate(time)}
-    strain = np.full((T, n_nodes + 1, 6), np.nan)
-    actuation = np.full((T, n_nodes + 1, 6), np.nan)
-    reference = np.full((T, n_nodes + 1, 6), np.nan)
-    positions = np.full((T, n_nodes + 1, 3), np.nan)
-    for t, items in states.items():
-        for nodes, comps, vals in items:
-            strain[index[t], nodes, comps] = vals
-    for t, items in commands.items():
-        i = _match(time, t)
-        if i is not None:
-            for nodes, comps, vals in items:
-                actuation[i, nodes, comps] = vals
-    for nodes, comps, times, values in references:
-        for col, (j, c) in enumerate(zip(nodes, comps)):
-            inside = (time >= times[0] - STAMP_MATCH_S) & (time <= times[-1] + STAMP_MATCH_S)
-            reference[inside, j, c] = np.interp(time[inside], times, values[:, col])
-    for t, p in backbone.items():
-        i = _match(time, t)
-        if i is not None and p.shape[0] == n_nodes + 1:
-            positions[i] = p
-    return BagSeries(time, strain, reference, actuation, positions, n_nodes,
-                     len(segments), diagnostics, description, malformed)
-
-
-def normalize(ns: str) -> str:
-    return wire.normalize_namespace(ns)
-
-
-def _match(time: np.ndarray, t: float) -> int | None:
-    i = int(np.searchsorted(time, t))
-    for k in (i - 1, i):
-        if 0 <= k < len(time) and abs(time[k] - t) <= STAMP_MATCH_S:
-            return k
-    return None
+#: exit statuses: the bag is incomplete (no --allow-incomplete); it cannot be reported at all
+EXIT_INCOMPLETE = 1
+EXIT_UNREADABLE = 2
 
 
 def metrics_from_series(series: BagSeries) -> dict:
@@ -177,27 +55,93 @@ def metrics_from_series(series: BagSeries) -> dict:
     }
 
 
+class ReportError(RuntimeError):
+    """The report cannot be made; ``str()`` is one line, ``status`` the exit status."""
+
+    def __init__(self, message: str, status: int = EXIT_UNREADABLE):
+        super().__init__(message)
+        self.status = status
+
+
+def _write_json_atomically(path: Path, data: dict) -> None:
+    """metrics.json appears whole or not at all: written beside, then renamed over."""
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def write_report(bag: Path, out_dir: Path, namespace: str = wire.DEFAULT_NAMESPACE,
-                 figures: bool = True) -> dict:
-    """Write metrics.json (and figures) for a bag into out_dir; returns the metrics."""
-    from arm_interface.config import load_arm
+                 figures: bool = True, allow_incomplete: bool = False) -> dict:
+    """Write metrics.json (and figures) for a bag into out_dir; returns the metrics.
 
-    series = read_series(Path(bag), namespace)
-    metrics = metrics_from_series(series)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    Raises ReportError (one line) when the bag cannot be read, holds nothing to score, or is
+    incomplete (see soft_arm.completeness) without ``allow_incomplete``; then nothing is written.
+    metrics.json is written last and atomically, so its presence means the report finished;
+    with ``allow_incomplete`` it says ``"complete": false`` and lists what is missing.
+    """
+    from cosserat_sim.ros.bag_writer import BagError
+
+    bag, out_dir = Path(bag), Path(out_dir)
+    try:
+        series = read_series(bag, namespace)
+    except (BagError, ValueError, OSError) as exc:
+        raise ReportError(f"cannot read {bag}: {_one_line(exc)}") from None
+    completeness = check(series, str(bag), namespace)
+    if not completeness.complete and not allow_incomplete:
+        raise ReportError(f"incomplete bag {bag}: {summary(completeness.problems)}; "
+                          f"--allow-incomplete scores what was recorded", EXIT_INCOMPLETE)
+    try:
+        metrics = metrics_from_series(series)
+    except ValueError as exc:
+        raise ReportError(f"nothing to score in {bag}: {exc}") from None
+    metrics.update(complete=completeness.complete, missing=completeness.problems,
+                   completeness=completeness.details)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ReportError(f"cannot create --out {out_dir}: {exc.strerror or exc}") from None
     if figures:
-        from .figures import write_figures
-
-        desc = series.description or {}
-        arm = load_arm(desc.get("arm", "hydrogel")).replace(
-            n_nodes=series.n_nodes, n_segments=series.n_segments,
-            actuation_model=desc.get("actuation_model", "active_stress"))
-        act = np.nan_to_num(series.actuation)
-        write_figures(series.time, series.strain, series.reference, act, series.positions, arm,
-                      desc.get("scenario", _guess_scenario(metrics)), out_dir)
+        metrics["figures"] = _figures(series, metrics, out_dir)
+    try:
+        _write_json_atomically(out_dir / "metrics.json", metrics)
+    except OSError as exc:
+        raise ReportError(f"cannot write {out_dir / 'metrics.json'}: {exc.strerror or exc}") \
+            from None
     return metrics
+
+
+def _figures(series: BagSeries, metrics: dict, out_dir: Path) -> list[str]:
+    """The figures written (names); each one that cannot be drawn is one line on stderr."""
+    from arm_interface.config import ConfigError, load_arm
+
+    from .figures import write_figures
+
+    desc = series.description or {}
+    try:
+        arm = load_arm(str(desc.get("arm", "hydrogel"))).replace(
+            n_nodes=series.n_nodes, n_segments=max(series.n_segments, 1),
+            actuation_model=desc.get("actuation_model", "active_stress"))
+    except (ConfigError, ValueError, TypeError) as exc:
+        print(f"soft-arm report: warning: no figures: the arm of the bag: {_one_line(exc)}",
+              file=sys.stderr)
+        return []
+    act = np.where(np.isfinite(series.actuation), series.actuation, np.nan)
+    written = write_figures(series.time, series.strain, series.reference, act, series.positions,
+                            arm, desc.get("scenario", _guess_scenario(metrics)), out_dir,
+                            prog="soft-arm report")
+    return [p.name for p in written]
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
 
 
 def _guess_scenario(metrics: dict) -> str:
@@ -210,15 +154,33 @@ def _guess_scenario(metrics: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="soft-arm report", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="soft-arm report", description=__doc__.split("\n")[0],
+        epilog=f"Exit status: 0 done; {EXIT_INCOMPLETE} the bag is incomplete (nothing written "
+               f"unless --allow-incomplete); {EXIT_UNREADABLE} the bag cannot be reported "
+               f"(nothing written).")
     p.add_argument("bag", type=Path, help="rosbag2 directory (metadata.yaml + .mcap)")
     p.add_argument("--out", type=Path, default=None, help="default: <bag>/../report")
     p.add_argument("--namespace", default=wire.DEFAULT_NAMESPACE)
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--allow-incomplete", action="store_true",
+                   help="score an incomplete bag (metrics.json then says \"complete\": false)")
     args = p.parse_args(argv)
     out = args.out or args.bag.parent / "report"
-    m = write_report(args.bag, out, args.namespace, figures=not args.no_figures)
+    try:
+        m = write_report(args.bag, out, args.namespace, figures=not args.no_figures,
+                         allow_incomplete=args.allow_incomplete)
+    except ReportError as exc:
+        print(f"soft-arm report: error: {exc}", file=sys.stderr)
+        return exc.status
+    skipped = {k: v for k, v in m["completeness"]["skipped_messages"].items() if v}
+    if skipped:
+        print(f"soft-arm report: warning: skipped malformed messages {skipped}", file=sys.stderr)
+    if not m["complete"]:
+        print(f"soft-arm report: warning: incomplete bag: {summary(m['missing'])}",
+              file=sys.stderr)
     print(json.dumps({"nrmse_percent": m["nrmse_percent"], "samples": m["samples"],
-                      "stopped_with_error": m["stopped_with_error"]}, indent=2))
+                      "complete": m["complete"], "stopped_with_error": m["stopped_with_error"]},
+                     indent=2))
     print(f"wrote {out}/metrics.json")
     return 0

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
+import tempfile
 from pathlib import Path
 
 from reference_gen.scenarios import SCENARIOS
@@ -37,14 +40,65 @@ def _run_parser():
     p.add_argument("--settling-time", type=float, default=None,
                    help="s skipped by the scored NRMSE (default: the scenario's settling time)")
     p.add_argument("--out", type=Path, default=Path("out/run"))
+    p.add_argument("--force", action="store_true",
+                   help="write into an --out directory that is not empty (files are replaced)")
     p.add_argument("--no-figures", action="store_true")
     return p
 
 
+class UsageError(ValueError):
+    """A bad command-line value: one line naming the option."""
+
+
+def _check_numbers(args) -> None:
+    """The numeric options' ranges (argparse checks only their types)."""
+    def positive(flag: str, value, unit: str, zero_ok: str = "") -> None:
+        if value is not None and not (value > 0 or (zero_ok and value == 0)):
+            zero = f" (0: {zero_ok})" if zero_ok else ""
+            raise UsageError(f"argument {flag}: expected a number > 0{zero} ({unit}), got {value}")
+
+    positive("--duration", args.duration, "s")
+    positive("--dt", args.dt, "s")
+    if args.n_nodes is not None and args.n_nodes < 0:
+        raise UsageError(f"argument --N: expected an integer >= 1 (0: the preset's), got "
+                         f"{args.n_nodes}")
+    positive("--amplitude-scale", args.amplitude_scale, "1")
+    if args.settling_time is not None and not args.settling_time >= 0:
+        raise UsageError(f"argument --settling-time: expected a number >= 0 (s), got "
+                         f"{args.settling_time}")
+    for flag in ("p", "v", "i"):
+        value = getattr(args, flag)
+        if value is not None and value != value:
+            raise UsageError(f"argument --{flag}: expected a number >= 0, got {value}")
+
+
+def _check_out(out: Path, force: bool) -> None:
+    """--out must be a directory we can write into, empty unless --force; created here."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"argument --out: {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise UsageError(f"argument --out: {out} exists and is not empty (its files would be "
+                         f"overwritten); choose another directory or pass --force")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as error:
+        raise UsageError(f"argument --out: cannot write into {out}: "
+                         f"{error.strerror or error}") from None
+
+
 def run_main(argv: list[str] | None = None) -> int:
     args = _run_parser().parse_args(argv)
+    try:
+        _check_numbers(args)
+    except UsageError as error:
+        print(f"soft-arm run: error: {error}", file=sys.stderr)
+        return 2
     args.n_nodes = args.n_nodes or None  # --N 0: the preset's, as `soft-arm launch`
-    from reference_gen.ros import RunParameters, exit_on_config_error, run_scenario
+    from arm_interface.ros_params import exit_on_config_error
+    from reference_gen.ros import RunParameters, run_scenario
     from segment_controller.ros import check_gains
 
     overrides = {}
@@ -53,10 +107,19 @@ def run_main(argv: list[str] | None = None) -> int:
             overrides.update({k: getattr(args, flag) for k in keys})
     # the nodes' checks (one line naming the key, exit 2) before anything runs
     gains = exit_on_config_error("soft-arm run", lambda: check_gains(args.gains, overrides))
-    exit_on_config_error("soft-arm run", lambda: run_scenario(RunParameters(
+    scenario = exit_on_config_error("soft-arm run", lambda: run_scenario(RunParameters(
         arm=args.arm, scenario=args.scenario, actuation=args.actuation,
         n_nodes=args.n_nodes or 0, dt=args.dt or 0.0,
         amplitude_scale=args.amplitude_scale or 0.0)))
+    try:
+        n_segments = scenario.arm.n_segments
+        if args.fail_segment is not None and not 1 <= args.fail_segment <= n_segments:
+            raise UsageError(f"argument --fail-segment: expected a segment 1..{n_segments} of "
+                             f"{scenario.arm.name}, got {args.fail_segment}")
+        _check_out(args.out, args.force)
+    except UsageError as error:
+        print(f"soft-arm run: error: {error}", file=sys.stderr)
+        return 2
     settings = RunSettings(scenario=args.scenario, arm=args.arm, actuation=args.actuation,
                            timing=args.timing, n_nodes=args.n_nodes, dt=args.dt,
                            duration=args.duration, fail_segment=args.fail_segment, gains=gains,

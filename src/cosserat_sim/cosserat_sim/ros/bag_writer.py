@@ -552,6 +552,45 @@ class RepairReport:
                 f" the input was {state}")
 
 
+def _write_repaired(mcap_file: Path, tmp: Path, scan: _Scan,
+                    topics: dict[int, _Topic]) -> tuple[int | None, int | None]:
+    """Copy every readable message of ``mcap_file`` into a new complete MCAP file ``tmp``;
+    fills ``topics`` (channel id -> counts); returns the (first, last) log times (ns)."""
+    start = end = None
+    with open(tmp, "wb") as out:
+        writer = Writer(out, chunk_size=1 << 20, compression=CompressionType.NONE)
+        writer.start(profile=Profile.ROS2, library=LIBRARY + " (repaired)")
+        schema_ids: dict[int, int] = {}
+        for m in _scan(mcap_file, scan):
+            t = topics.get(m.channel_id)
+            if t is None:
+                ch = scan.channels.get(m.channel_id)
+                if ch is None or ch.schema_id not in scan.schemas:
+                    continue
+                sc = scan.schemas[ch.schema_id]
+                if sc.id not in schema_ids:
+                    schema_ids[sc.id] = writer.register_schema(sc.name, sc.encoding, sc.data)
+                cid = writer.register_channel(ch.topic, ch.message_encoding, schema_ids[sc.id], ch.metadata)
+                qos_text = ch.metadata.get("offered_qos_profiles", "")
+                qos = yaml.safe_load(qos_text) if qos_text else ""
+                t = topics[m.channel_id] = _Topic(ch.topic, sc.name, cid, qos or "")
+            writer.add_message(t.channel_id, m.log_time, m.data, m.publish_time, m.sequence)
+            t.count += 1
+            start = m.log_time if start is None else min(start, m.log_time)
+            end = m.log_time if end is None else max(end, m.log_time)
+        for ch in scan.channels.values():  # topics that were registered but stayed silent
+            if ch.id not in topics and ch.schema_id in scan.schemas:
+                sc = scan.schemas[ch.schema_id]
+                if sc.id not in schema_ids:
+                    schema_ids[sc.id] = writer.register_schema(sc.name, sc.encoding, sc.data)
+                cid = writer.register_channel(ch.topic, ch.message_encoding, schema_ids[sc.id], ch.metadata)
+                topics[ch.id] = _Topic(ch.topic, sc.name, cid, "")
+        writer.finish()
+        out.flush()
+        os.fsync(out.fileno())
+    return start, end
+
+
 def repair_bag(path: str | os.PathLike) -> RepairReport:
     """Rewrite a bag's ``.mcap`` with every readable message and regenerate ``metadata.yaml``.
 
@@ -562,43 +601,23 @@ def repair_bag(path: str | os.PathLike) -> RepairReport:
     scan = _Scan()
     tmp = mcap_file.with_name(mcap_file.name + ".repair")
     topics: dict[int, _Topic] = {}
-    start = end = None
-    with open(tmp, "wb") as out:
-        writer = Writer(out, chunk_size=1 << 20, compression=CompressionType.NONE)
-        writer.start(profile=Profile.ROS2, library=LIBRARY + " (repaired)")
-        schema_ids: dict[int, int] = {}
-        try:
-            for m in _scan(mcap_file, scan):
-                t = topics.get(m.channel_id)
-                if t is None:
-                    ch = scan.channels.get(m.channel_id)
-                    if ch is None or ch.schema_id not in scan.schemas:
-                        continue
-                    sc = scan.schemas[ch.schema_id]
-                    if sc.id not in schema_ids:
-                        schema_ids[sc.id] = writer.register_schema(sc.name, sc.encoding, sc.data)
-                    cid = writer.register_channel(ch.topic, ch.message_encoding, schema_ids[sc.id], ch.metadata)
-                    qos_text = ch.metadata.get("offered_qos_profiles", "")
-                    qos = yaml.safe_load(qos_text) if qos_text else ""
-                    t = topics[m.channel_id] = _Topic(ch.topic, sc.name, cid, qos or "")
-                writer.add_message(t.channel_id, m.log_time, m.data, m.publish_time, m.sequence)
-                t.count += 1
-                start = m.log_time if start is None else min(start, m.log_time)
-                end = m.log_time if end is None else max(end, m.log_time)
-            for ch in scan.channels.values():  # topics that were registered but stayed silent
-                if ch.id not in topics and ch.schema_id in scan.schemas:
-                    sc = scan.schemas[ch.schema_id]
-                    if sc.id not in schema_ids:
-                        schema_ids[sc.id] = writer.register_schema(sc.name, sc.encoding, sc.data)
-                    cid = writer.register_channel(ch.topic, ch.message_encoding, schema_ids[sc.id], ch.metadata)
-                    topics[ch.id] = _Topic(ch.topic, sc.name, cid, "")
-        except BagError:
-            out.close()
-            tmp.unlink(missing_ok=True)
-            raise
-        writer.finish()
+    try:
+        start, end = _write_repaired(mcap_file, tmp, scan, topics)
+    except OSError as exc:  # a full disk, a read-only directory: the bag stays as it was
+        tmp.unlink(missing_ok=True)
+        raise BagError(f"cannot write the repaired copy {tmp}: {exc.strerror or exc};"
+                       f" {mcap_file.name} is unchanged") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, mcap_file)
-    _write_metadata(bag_dir, mcap_file.name, topics.values(), start, end)
+    try:
+        _write_metadata(bag_dir, mcap_file.name, topics.values(), start, end)
+    except OSError as exc:
+        (bag_dir / "metadata.yaml.tmp").unlink(missing_ok=True)
+        raise BagError(f"repaired {mcap_file.name} but cannot write {bag_dir / 'metadata.yaml'}:"
+                       f" {exc.strerror or exc}; run repair-bag again with room on the disk") \
+            from None
     return RepairReport(
         path=bag_dir,
         messages=sum(t.count for t in topics.values()),

@@ -11,10 +11,22 @@ matching its publishers (transient-local when all of them offer it). SIGINT/SIGT
 MCAP file and metadata.yaml. Log time = receive time (system clock, ns since the epoch); publish
 time = the DDS source timestamp with ``-p executor:=single``; the receive time with the
 default ``events`` (rclpy's EventsExecutor cannot pass message info).
+
+Completeness (DESIGN.md section 6): after each state sample written, the recorder publishes on
+``<ns>/recorder/ack`` (std_msgs/Int64, reliable) the stamp (ns) of the newest sample it holds
+from *every* segment; a lockstep simulator does not run more than its ``record_window`` ahead of
+it, so a stalled recorder pauses the run instead of losing samples. It counts gaps in each
+state topic's stamps (losses, possible in real-time mode only) and reports them on
+/diagnostics (``soft_arm/recorder``: ``lost_samples``, ``state_samples``) once a second and at
+the end, and on stderr at the end.
+
+Exit: 0 on SIGINT/SIGTERM or when the driver has been gone from the graph for 1 s (a killed
+launcher leaves no recorder behind); 1 when the bag cannot be written (a full disk: one line);
+2 for a bad parameter or an output directory that exists.
 """
 from __future__ import annotations
 
-import signal
+import struct
 import sys
 import time
 
@@ -24,11 +36,21 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from std_msgs.msg import Int64
 
 from arm_interface import wire
 from arm_interface.config import ParameterError
+from arm_interface.ros_params import (
+    EXIT_CONFIG,
+    DriverWatch,
+    StopSignal,
+    declare_typed,
+    exit_on_config_error,
+)
+from arm_interface.ros_wire import qos_profile
 from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
-from reference_gen.ros import EXIT_CONFIG, declare_typed, exit_on_config_error
+from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
 
 #: Subscriber history depth: large, so a burst is not overwritten before the callback runs.
 RECORD_DEPTH = 1000
@@ -54,6 +76,20 @@ class RecorderNode(Node):
         self.bag = BagWriter(self.output)
         self._subscriptions_by_topic: dict[str, object] = {}
         self._skipped: set[str] = set()
+        self.n_segments = n_segments
+        self.latest_ns = {k: -1 for k in range(1, n_segments + 1)}  #: newest state stamp
+        self.samples = {k: 0 for k in self.latest_ns}
+        self.lost = {k: 0 for k in self.latest_ns}
+        self.dt_ns = 0  #: sample period, from the first two stamps of a state topic
+        self.acked_ns = -1
+        self.write_error: str | None = None
+        self.ack_pub = self.create_publisher(Int64, self.namespace + RECORDER_ACK_SUFFIX,
+                                             qos_profile("command"))
+        self.ack_msg = Int64()
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
+                                                     qos_profile("diagnostics"))
+        self.driver = DriverWatch(self, wire.state_topic(1, self.namespace))
+        self.next_diagnostics = time.monotonic() + 1.0
         for topic, type_str in wire.segment_topics(n_segments, self.namespace).items():
             kind = wire.topic_kind(topic, self.namespace)
             self._subscribe(topic, type_str, wire.qos_spec(kind))
@@ -71,6 +107,8 @@ class RecorderNode(Node):
     def _in_scope(self, topic: str) -> bool:
         if topic in (wire.CLOCK_TOPIC, wire.DIAGNOSTICS_TOPIC):
             return True
+        if topic == self.namespace + RECORDER_ACK_SUFFIX:
+            return False  # its own acknowledgements
         if not self.namespace:
             return topic not in ("/rosout", "/parameter_events")
         return topic.startswith(self.namespace + "/")
@@ -85,21 +123,70 @@ class RecorderNode(Node):
             depth=RECORD_DEPTH,
         )
         self.bag.add_topic(topic, type_str, offered_qos(spec.reliability, spec.durability, spec.history, spec.depth))
-        bag = self.bag
+        parsed = wire.parse_segment_topic(topic)
+        segment = parsed[1] if parsed is not None and parsed[2] == "state" and \
+            parsed[1] in self.latest_ns else 0
+        write = self._write
 
         if self.executor_kind == "single":
-            def on_message(data: bytes, info: dict, _topic: str = topic) -> None:
+            def on_message(data: bytes, info: dict, _topic: str = topic, _k: int = segment) -> None:
                 now = time.time_ns()
-                bag.write(_topic, data, now,
-                          info.get("source_timestamp", now) if isinstance(info, dict) else now)
+                write(_topic, data, now,
+                      info.get("source_timestamp", now) if isinstance(info, dict) else now, _k)
         else:
             # the EventsExecutor cannot pass message info (a two-argument callback raises
             # SystemError on this install): publish time = receive time
-            def on_message(data: bytes, _topic: str = topic) -> None:
+            def on_message(data: bytes, _topic: str = topic, _k: int = segment) -> None:
                 now = time.time_ns()
-                bag.write(_topic, data, now, now)
+                write(_topic, data, now, now, _k)
 
         self._subscriptions_by_topic[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+
+    def _write(self, topic: str, data: bytes, log_ns: int, publish_ns: int, k: int) -> None:
+        if self.write_error is not None:
+            return
+        try:
+            self.bag.write(topic, data, log_ns, publish_ns)
+        except (OSError, BagError) as exc:  # a full disk: stop, say so once
+            self.write_error = f"cannot write the bag {self.bag.path}: {exc}"
+            return
+        if k:
+            self._state_written(k, data)
+
+    def _state_written(self, k: int, data: bytes) -> None:
+        """Count segment k's sample (gaps are losses) and acknowledge what every segment has."""
+        # CDR: 4-byte encapsulation header, then header.stamp (int32 sec, uint32 nanosec)
+        sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+        stamp = sec * 1_000_000_000 + nanosec
+        last = self.latest_ns[k]
+        if last >= 0 and stamp > last:
+            if self.dt_ns <= 0:
+                self.dt_ns = stamp - last
+            else:
+                self.lost[k] += max(0, round((stamp - last) / self.dt_ns) - 1)
+        self.samples[k] += 1
+        self.latest_ns[k] = max(last, stamp)
+        ack = min(self.latest_ns.values())
+        if ack > self.acked_ns:
+            self.acked_ns = ack
+            self.ack_msg.data = ack
+            self.ack_pub.publish(self.ack_msg)
+
+    def publish_diagnostics(self, final: bool = False) -> None:
+        lost = sum(self.lost.values())
+        level = DiagnosticStatus.WARN if lost or self.write_error else DiagnosticStatus.OK
+        message = (self.write_error or (f"{lost} state samples lost" if lost else "recording")
+                   ) + (" (final)" if final else "")
+        values = {"lost_samples": lost, "state_samples": sum(self.samples.values()),
+                  "messages": self.bag.message_count, "acknowledged_time_s": self.acked_ns / 1e9,
+                  **{f"lost_samples_segment_{k}": v for k, v in self.lost.items()}}
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [DiagnosticStatus(level=level, name="soft_arm/recorder", message=message,
+                                       hardware_id="recorder",
+                                       values=[KeyValue(key=k, value=str(v))
+                                               for k, v in values.items()])]
+        self.diagnostics_pub.publish(msg)
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -126,25 +213,30 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Finish the bag (idempotent)."""
-        self.bag.close()
-        print(f"[recorder] closed {self.bag.path}: {self.bag.message_count} messages", file=sys.stderr, flush=True)
+        try:
+            self.bag.close()
+        except (OSError, BagError) as exc:
+            self.write_error = self.write_error or f"cannot finish the bag {self.bag.path}: {exc}"
+        lost = sum(self.lost.values())
+        print(f"[recorder] closed {self.bag.path}: {self.bag.message_count} messages, "
+              f"{sum(self.samples.values())} state samples, {lost} lost", file=sys.stderr,
+              flush=True)
 
 
-def spin_until_signal(node: "RecorderNode", drain_s: float = 1.0) -> None:
-    """Spin until SIGINT/SIGTERM, then keep taking what already reached the recorder's readers
-    (until nothing new arrives for 0.1 s, at most ``drain_s``), so a stop loses nothing.
+def spin_until_signal(node: "RecorderNode", stop: StopSignal, drain_s: float = 1.0) -> None:
+    """Spin until SIGINT/SIGTERM, the driver's disappearance or a write error, then keep taking
+    what already reached the recorder's readers (until nothing new arrives for 0.1 s, at most
+    ``drain_s``), so a stop loses nothing.
 
     ``executor`` parameter ``events`` (default): rclpy.experimental.EventsExecutor, spun in
-    bounded slices of 0.1 s; graph discovery and the bag's periodic flush run between slices,
-    not from timers (with the wheels on this machine the EventsExecutor's timers never fire and
-    spin() without a timeout busy-waits). It halves the recorder's CPU time: 1.7-1.9 ms per
-    lockstep step (about 18 messages) against 3.2-3.7 ms with the default executor, whose
-    wait-set rebuild dominated the profile (py-spy; measured with soft_arm.system_bench's
-    launch on this 2-core machine). ``single``: SingleThreadedExecutor with timers.
+    bounded slices of 0.1 s; graph discovery, the driver watch, the diagnostics and the bag's
+    periodic flush run between slices, not from timers (with the wheels on this machine the
+    EventsExecutor's timers never fire and spin() without a timeout busy-waits). It halves the
+    recorder's CPU time: 1.7-1.9 ms per lockstep step (about 18 messages) against 3.2-3.7 ms
+    with the default executor, whose wait-set rebuild dominated the profile (py-spy; measured
+    with soft_arm.system_bench's launch on this 2-core machine). ``single``:
+    SingleThreadedExecutor with timers.
     """
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
     if node.executor_kind == "events":
         from rclpy.experimental import EventsExecutor
         from rclpy.task import Future
@@ -155,7 +247,11 @@ def spin_until_signal(node: "RecorderNode", drain_s: float = 1.0) -> None:
 
         def spin_once(timeout: float) -> None:
             executor.spin_until_future_complete(never, timeout_sec=timeout)
-            node.bag.maybe_flush()
+            if node.write_error is None:
+                try:
+                    node.bag.maybe_flush()
+                except (OSError, BagError) as exc:
+                    node.write_error = f"cannot write the bag {node.bag.path}: {exc}"
             now = time.monotonic()
             if now >= next_discovery[0]:
                 next_discovery[0] = now + node.discovery_period
@@ -167,34 +263,53 @@ def spin_until_signal(node: "RecorderNode", drain_s: float = 1.0) -> None:
             executor.spin_once(timeout_sec=timeout)
     executor.add_node(node)
     try:
-        while not stop and rclpy.ok():
+        while not stop.requested and rclpy.ok() and node.write_error is None:
             spin_once(0.1)
+            now = time.monotonic()
+            if now >= node.next_diagnostics:
+                node.next_diagnostics = now + 1.0
+                node.publish_diagnostics()
+            if node.driver.check():
+                print("[recorder] the driver is gone: closing the bag", file=sys.stderr,
+                      flush=True)
+                break
         deadline = time.monotonic() + drain_s
         last, quiet_since = node.bag.message_count, time.monotonic()
         while rclpy.ok() and time.monotonic() < deadline and time.monotonic() - quiet_since < 0.1:
             spin_once(0.02)
             if node.bag.message_count != last:
                 last, quiet_since = node.bag.message_count, time.monotonic()
+        if node.write_error is None:
+            node.publish_diagnostics(final=True)
+            spin_once(0.02)
     finally:
         executor.shutdown()
 
 
 def main(args: list[str] | None = None) -> None:
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignal(hard_exit_s=10.0)
     try:
         node = exit_on_config_error("recorder", RecorderNode)
     except BagError as exc:  # e.g. the output directory exists
         print(f"recorder: error: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         sys.exit(EXIT_CONFIG)
+    except OSError as exc:  # cannot create the bag (read-only, full disk)
+        print(f"recorder: error: cannot create the bag: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        sys.exit(EXIT_CONFIG)
     try:
-        spin_until_signal(node)
+        spin_until_signal(node, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.close()
         node.destroy_node()
         rclpy.try_shutdown()
+    if node.write_error is not None:
+        print(f"recorder: error: {node.write_error}", file=sys.stderr, flush=True)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -1,11 +1,13 @@
 """Node ``simulator``: the rod simulator on the wire contract (DESIGN.md section 6).
 
 Publishes /clock (sim time), ``<ns>/segment_<k>/state`` (the strains and strain rates of segment
-k's nodes, stamp = sample time), ``<ns>/backbone`` (PoseArray of the node poses) and
+k's nodes, stamp = sample time), ``<ns>/backbone`` (PoseArray of the node poses) every sample and
 ``<ns>/markers`` (a line strip and segment-boundary spheres) every ``visualization_every`` steps,
 ``/diagnostics`` (solver iterations and residual, segments heard from, rejected commands, step
-rate) and, once, ``<ns>/description`` (std_msgs/String, JSON: arm, scenario, actuation model, N,
-dt: what ``soft-arm report`` reads). Subscribes to ``<ns>/segment_<k>/command``.
+rate, total mass) and, once, ``<ns>/description`` (std_msgs/String, JSON: arm, actuation model,
+N, dt, n_steps: the plant's side of what ``soft-arm report`` reads; the scenario comes from the
+reference node's ``<ns>/scenario``). ``<ns>/backbone`` carries every node's pose at every
+sample (the shape metrics are computed from it). Subscribes to ``<ns>/segment_<k>/command``.
 
 Modes:
 
@@ -34,101 +36,131 @@ simulator has no actuator, and an unlimited plant stays equal to the in-process 
 Test-only fault: ``test_tip_force`` (N, global [fx, fy, fz]; default zero = off) is applied at
 the tip from ``test_tip_force_from_s`` (sim time) on, to make the solver fail mid-run.
 
-Both: the area scale of every step is the scenario's isovolumetric rule at the time the step
-reaches (reference_gen: A/A0 = 1/|v_bar(t_{i+1})|), as in the in-process loop
-(soft_arm.experiment.ClosedLoop), and the run starts from the static equilibrium at t_0.
+The plant is hardware's stand-in (DESIGN.md section 1): it is given an arm description
+(arm_interface.ros_params.ARM_PARAMETERS), a step count (``n_steps``, or ``duration`` s) and its
+commands, nothing else: no scenario, reference or gain, and it imports neither
+segment_controller nor reference_gen. Its cross-section follows its own stretch (RodSimulator).
+The run starts at rest: zero actuation, passive static equilibrium under gravity, then step 0.
 
-Before step 0 the node waits until everything in ``wait_for_subscribers`` is matched (volatile
-QoS drops what is published before): a name ``segment_controller_<k>`` must be a subscriber of
-state k and a publisher of command k; any other name (the recorder) a subscriber of every state
-topic; and the matched counts of the node's own publishers/subscriptions must agree.
+Completeness (lockstep): the recorder acknowledges on ``<ns>/recorder/ack`` (std_msgs/Int64: the
+stamp, ns, of the newest state sample it holds from every segment) and the simulator publishes
+sample i only once sample i - ``record_window`` is acknowledged, and ends only once the last
+one is: a stalled recorder pauses the run instead of losing samples (the publishers' history of
+10 always holds the unacknowledged ones). A recorder gone from the graph, or silent for
+``record_timeout_s``, stops the run (exit 1). Real-time: never paced by the recorder; the lag is
+reported (``recorder_lag_steps``, ``recorder_lag_max_steps``), losses by the recorder itself.
 
-Exit status: 0 after the last step (a final diagnostics message says so); 1 on a SolverError or
-another failure during the run (an ERROR diagnostics message names the step); 2 when the
-subscribers never matched within ``startup_timeout_s`` or a parameter is invalid.
+Authenticity: with a run key (environment, arm_interface.command_auth) every state is tagged and
+every command must carry segment k's tag, else it is rejected (``rejected_auth``) before any
+other check. In any case a publisher on command k other than the controller matched at start-up
+is reported (``foreign_publishers``).
+
+Exit status: 0 after the last step (a final diagnostics message says so); 1 on a SolverError,
+a required node (the recorder) lost, or another failure during the run (an ERROR diagnostics
+message names the step); 2 when the subscribers never matched within ``startup_timeout_s``, a
+required node exited during start-up, or a parameter is invalid; 0 on SIGINT/SIGTERM (a clean
+stop, said on /diagnostics).
 
 Progress goes to stdout, one line per ``progress_period_s``:
 ``progress <steps done>/<total> <steps/s> steps/s t=<sim time> s`` (the launcher parses it).
 """
 from __future__ import annotations
 
-import json
+import os
 import sys
 import time as wallclock
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, Pose, PoseArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import ColorRGBA, String
-from visualization_msgs.msg import Marker, MarkerArray
+from std_msgs.msg import Int64, String
+from visualization_msgs.msg import MarkerArray
 
-from arm_interface import wire
-from arm_interface.ros_wire import WireError, pack_state, qos_profile, stamp_ns, time_msg, unpack_command
-from cosserat_sim.errors import SolverError
-from cosserat_sim.ros.startup import WaitList, missing_subscribers
-from cosserat_sim.simulator import RodSimulator
-from segment_controller.law import SegmentController
-from segment_controller.ros import declare_gain_parameters
-from reference_gen.ros import (
-    declare_run_parameters,
+from arm_interface import command_auth, wire
+from arm_interface.config import ParameterError
+from arm_interface.ros_params import (
+    arm_from_parameters,
+    declare_arm_parameters,
+    declare_numbers,
+    declare_typed,
     exit_on_config_error,
     make_executor,
-    run_scenario,
     spin_until,
 )
+from arm_interface.ros_wire import WireError, pack_state, qos_profile, stamp_ns, time_msg, unpack_command
+from cosserat_sim.errors import SolverError
+from cosserat_sim.ros.startup import (
+    RECORDER_ACK_SUFFIX,
+    WaitList,
+    command_publishers,
+    missing_subscribers,
+    vanished,
+)
+from cosserat_sim.ros.sim_reporting import REJECTION_KINDS, SimulatorReporting
+from cosserat_sim.simulator import RodSimulator
 
 MODES = ("lockstep", "realtime")
-#: kinds of rejected commands, counted apart on /diagnostics as rejected_<kind>
-REJECTION_KINDS = ("length", "names", "nonfinite", "stamp")
+#: kinds of rejected commands, counted apart on /diagnostics as rejected_<kind>: REJECTION_KINDS
 
-EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 
 
-class SimulatorNode(Node):
+class SimulatorNode(SimulatorReporting, Node):
     """See the module docstring. ``done`` resolves to the process exit status."""
 
     def __init__(self) -> None:
         super().__init__("simulator")
-        self.params = declare_run_parameters(self)
+        self.params = declare_arm_parameters(self)
         ns = self.params.namespace
-        self.mode = str(self.declare_parameter("mode", "lockstep").value)
-        timing = str(self.declare_parameter("timing", "sampled").value)
-        self.command_timeout_s = float(self.declare_parameter("command_timeout_s", 2.0).value)
+        self.mode = declare_typed(self, "mode", "lockstep", "lockstep or realtime")
+        timing = declare_typed(self, "timing", "sampled")
+        self.command_timeout_s = declare_typed(self, "command_timeout_s", 2.0, "a number > 0 (s)")
         # the name docs/hardware_driver.md and `soft-arm conformance` use; wins when set
-        alias = float(self.declare_parameter("command_timeout", 0.0).value)
+        alias = declare_typed(self, "command_timeout", 0.0, "a number > 0 (s)")
         if alias > 0.0:
             self.command_timeout_s = alias
-        staleness = float(self.declare_parameter("staleness_s", 0.0).value)
-        n_steps = int(self.declare_parameter("n_steps", 0).value)
-        duration = float(self.declare_parameter("duration", 0.0).value)
-        self.startup_timeout_s = float(self.declare_parameter("startup_timeout_s", 60.0).value)
-        self.settle_s = float(self.declare_parameter("settle_s", 0.3).value)
-        self.visualization_every = int(self.declare_parameter("visualization_every", 10).value)
-        self.diagnostics_period_s = float(self.declare_parameter("diagnostics_period_s", 1.0).value)
-        self.progress_period_s = float(self.declare_parameter("progress_period_s", 0.5).value)
-        self.frame_id = str(self.declare_parameter("frame_id", "world").value)
+        staleness = declare_typed(self, "staleness_s", 0.0, "a number >= 0 (s)")
+        n_steps = declare_typed(self, "n_steps", 0, "an integer >= 1 (0: from duration)")
+        duration = declare_typed(self, "duration", 0.0, "a number > 0 (s)")
+        self.startup_timeout_s = declare_typed(self, "startup_timeout_s", 60.0, "a number > 0 (s)")
+        self.settle_s = declare_typed(self, "settle_s", 0.3, "a number >= 0 (s)")
+        self.visualization_every = declare_typed(self, "visualization_every", 10,
+                                                 "an integer >= 0 (0: no markers)")
+        self.diagnostics_period_s = declare_typed(self, "diagnostics_period_s", 1.0,
+                                                  "a number > 0 (s)")
+        self.progress_period_s = declare_typed(self, "progress_period_s", 0.5, "a number > 0 (s)")
+        self.frame_id = declare_typed(self, "frame_id", "world")
+        self.record_window = declare_typed(self, "record_window", 2,
+                                           "an integer >= 0 (samples; 0: no back-pressure)")
+        self.record_timeout_s = declare_typed(self, "record_timeout_s", 30.0, "a number > 0 (s)")
         if self.mode not in MODES:
-            raise ValueError(f"parameter 'mode' must be one of {MODES}, got {self.mode!r}")
+            raise ParameterError("mode", f"expected one of {', '.join(MODES)}, got {self.mode!r}")
         if timing != "sampled":
-            raise ValueError(f"parameter 'timing' must be 'sampled' in a distributed run (the "
-                             f"implicit law needs the controller inside the solver), got {timing!r}")
-        if not self.command_timeout_s > 0.0:
-            raise ValueError(f"command_timeout_s must be > 0, got {self.command_timeout_s}")
-
-        self.scenario = run_scenario(self.params)
-        arm = self.arm = self.scenario.arm
+            raise ParameterError("timing", f"expected 'sampled' in a distributed run (the "
+                                           f"implicit law needs the controller inside the "
+                                           f"solver), got {timing!r}")
+        for name, value in (("command_timeout_s", self.command_timeout_s),
+                            ("startup_timeout_s", self.startup_timeout_s),
+                            ("record_timeout_s", self.record_timeout_s)):
+            if not value > 0.0:
+                raise ParameterError(name, f"expected a number > 0 (s), got {value}")
+        arm = self.arm = arm_from_parameters(self.params)
         self.dt = arm.dt
         self.staleness_ns = wire.seconds_to_nanoseconds(staleness if staleness > 0.0 else arm.dt)
+        if n_steps < 0 or not duration >= 0.0:
+            raise ParameterError("n_steps" if n_steps < 0 else "duration",
+                                 "expected a value > 0 (n_steps, or duration in s)")
+        if n_steps == 0:
+            n_steps = int(round(duration / arm.dt))
         if n_steps <= 0:
-            n_steps = int(round((duration if duration > 0.0 else self.scenario.duration) / arm.dt))
-        if n_steps <= 0:
-            raise ValueError("the run has no steps (n_steps or duration must be > 0)")
+            raise ParameterError("duration", "missing: expected a number > 0 (s) or n_steps >= 1 "
+                                             "(the plant does not know the scenario's duration)")
         self.n_steps = n_steps
         self.n_segments = arm.n_segments
         self.segments = list(range(1, self.n_segments + 1))
@@ -137,22 +169,22 @@ class SimulatorNode(Node):
         self.wait = WaitList.parse(
             self.declare_parameter("wait_for_subscribers", ["controllers", "recorder"]).value,
             self.n_segments)
+        run_key = os.environ.get(command_auth.RUN_KEY_ENV, "")
+        try:
+            self.keys = ({k: command_auth.segment_key(run_key, k) for k in self.segments}
+                         if run_key else None)
+        except ValueError:
+            raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
 
-        # ---- the plant -------------------------------------------------------------------
+        self._declare_fault_parameters()
+
+        # ---- the plant: at rest, zero actuation, passive static equilibrium under gravity ----
         self.sim = RodSimulator(arm)
         if arm.actuation_model == "distributed_load":
             # paper-literal -f_e compensation needs R inside the sweep: implicit timing only
             self.sim.set_environment_compensation(False)
-        self.all_nodes = np.arange(arm.n_nodes + 1)
         self.offset = np.zeros((arm.n_nodes + 1, 6))
-        initial = str(self.declare_parameter("initial_condition", "reference").value)
-        gains = declare_gain_parameters(self)
-        if initial == "reference":
-            self._hold_reference(gains)
-        elif initial != "rest":
-            raise ValueError(f"parameter 'initial_condition' must be 'reference' or 'rest', got "
-                             f"{initial!r}")
-        self.sim.set_area_scale(self.scenario.area_scale(0.0, self.all_nodes))
+        self.sim.set_actuation(self.offset)
         self.sim.solve_static()
 
         # ---- wire ------------------------------------------------------------------------
@@ -174,6 +206,15 @@ class SimulatorNode(Node):
             self.command_subs[k] = self.create_subscription(
                 JointState, wire.command_topic(k, ns),
                 (lambda msg, k=k: self._on_command(k, msg)), qos_profile("command"))
+        # the recorder's acknowledgements (lockstep back-pressure, DESIGN.md section 6)
+        self.recorder = "recorder" if "recorder" in self.wait.observers else None
+        self.record_ack_ns = -1
+        self.record_lag_max = 0
+        self.ack_sub = None
+        if self.recorder is not None:
+            self.ack_sub = self.create_subscription(
+                Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX, self._on_record_ack,
+                qos_profile("command"))
         self.state_msgs = {k: JointState() for k in self.segments}
         self.clock_msg = Clock()
         self._init_visualization()
@@ -195,7 +236,6 @@ class SimulatorNode(Node):
         self.clamped = {k: 0 for k in self.segments}
         self.rejoins = {k: 0 for k in self.segments}
         self.prev_t_ns = -1
-        self._declare_fault_parameters()
         self.timeouts = {k: 0 for k in self.segments}
         self.zeroed_steps = {k: 0 for k in self.segments}
         self.deadline_misses = 0
@@ -213,21 +253,28 @@ class SimulatorNode(Node):
         self.recent_rate = 0.0
         self.created_wall = wallclock.perf_counter()
         self.matched_since: float | None = None
+        self.finishing = False  #: the last sample is out; waiting for the recorder to hold it
+        self.to_publish = False  #: stepped to step_index; its sample waits for the recorder
+        self.blocked_since: float | None = None  #: waiting for the recorder since (wall, s)
+        self.record_stalls = 0  #: times lockstep paused for the recorder
+        self.seen_nodes: set[str] = set()  #: required nodes seen on the graph during start-up
+        self.matched_command_gids: dict[int, set[bytes]] = {}
+        self.foreign = {k: 0 for k in self.segments}  #: foreign publishers seen on command k
+        self.next_graph_check = 0.0
+        self.all_failed_said = False
+        self.stop_reason = ""
 
         self._publish_description()
         self.startup_timer = self.create_timer(0.05, self._check_startup)
         self.watchdog = self.create_timer(min(0.05, self.command_timeout_s / 5.0), self._watchdog)
         self.tick_timer = None
         self.get_logger().info(
-            f"{self.scenario.name} on {arm.name} ({arm.actuation_model}), N = {arm.n_nodes}, "
+            f"plant {arm.name} ({arm.actuation_model}), N = {arm.n_nodes}, "
             f"dt = {arm.dt} s, {self.n_steps} steps, {self.mode}; waiting for "
             f"{self.wait.describe()}")
 
     def _declare_fault_parameters(self) -> None:
         """Actuator limits (max_force N, max_moment N m; 0 = none) and the test-only tip load."""
-        from arm_interface.config import ParameterError
-        from reference_gen.ros import declare_typed
-
         self.max_force = declare_typed(self, "max_force", 0.0, "a number >= 0 (N; 0 = no limit)")
         self.max_moment = declare_typed(self, "max_moment", 0.0,
                                         "a number >= 0 (N m; 0 = no limit)")
@@ -235,7 +282,7 @@ class SimulatorNode(Node):
             if not (np.isfinite(value) and value >= 0.0):
                 raise ParameterError(name, f"expected a finite number >= 0 (0 = no limit), got "
                                            f"{value}")
-        force = self.declare_parameter("test_tip_force", [0.0, 0.0, 0.0]).value
+        force = declare_numbers(self, "test_tip_force", [0.0, 0.0, 0.0], "3 numbers (N)")
         self.test_tip_force_from_s = declare_typed(self, "test_tip_force_from_s", 0.0)
         force = np.asarray(list(force), dtype=float)
         if force.shape != (3,) or not np.isfinite(force).all():
@@ -244,40 +291,33 @@ class SimulatorNode(Node):
         self.test_tip_force = force if np.any(force != 0.0) else None
         self.test_tip_force_applied = False
 
-    def _hold_reference(self, gains) -> None:
-        """Initial condition of the in-process loop (soft_arm.experiment.ClosedLoop): the arm at
-        rest, held at the reference of t_0 by each segment's law in implicit form (a static
-        solve cannot go over the wire; the first sampled step replaces it)."""
-        strain_gain = np.zeros_like(self.offset)
-        rate_gain = np.zeros_like(self.offset)
-        for k in self.segments:
-            rows = self.rows[k]
-            ref = self.scenario.reference(0.0, rows)
-            holder = SegmentController(self.arm.segment(k), gains, "implicit")
-            holder.reset(ref)
-            self.offset[rows], strain_gain[rows], rate_gain[rows] = holder.affine_law(ref)
-        self.sim.set_actuation(self.offset, strain_gain, rate_gain)
-
     # ---- start-up: wait until every expected subscriber is matched ------------------------
     def missing_subscribers(self) -> list[str]:
         """What is not matched yet (empty: ready for step 0)."""
-        return missing_subscribers(self, self.wait, self.segments, self.params.namespace,
-                                   self.state_pubs, self.command_subs, self.clock_pub,
-                                   self.diagnostics_pub)
+        missing = missing_subscribers(self, self.wait, self.segments, self.params.namespace,
+                                      self.state_pubs, self.command_subs, self.clock_pub,
+                                      self.diagnostics_pub)
+        if self.ack_sub is not None and self.ack_sub.get_publisher_count() < 1:
+            missing.append("recorder acknowledgements: no matched publisher")
+        return missing
 
     def _check_startup(self) -> None:
-        if self.started:
+        if self.started or self.done.done():
             return
         now = wallclock.perf_counter()
+        gone = vanished(self, self.wait, self.seen_nodes)
+        if gone:
+            message = (f"required node(s) {', '.join(gone)} exited during start-up: stopping "
+                       f"before step 0")
+            self._fail(message, code=EXIT_STARTUP_FAILED)
+            return
         missing = self.missing_subscribers()
         if missing:
             self.matched_since = None
             if now - self.created_wall > self.startup_timeout_s:
                 message = (f"subscribers not matched after {self.startup_timeout_s:.0f} s: "
                            + "; ".join(missing))
-                self.get_logger().error(message)
-                self._publish_diagnostics(DiagnosticStatus.ERROR, message)
-                self._finish(EXIT_STARTUP_FAILED)
+                self._fail(message, code=EXIT_STARTUP_FAILED)
             return
         if self.matched_since is None:
             self.matched_since = now
@@ -289,13 +329,19 @@ class SimulatorNode(Node):
 
     def _start(self) -> None:
         self.started = True
+        if self.wait.any_controller or self.wait.controllers:
+            # segment k's controller, as matched now: later publishers on command k are foreign
+            self.matched_command_gids = {
+                k: command_publishers(self, self.wait, k, self.params.namespace)
+                for k in self.segments}
         self.wall_start = self.last_tick = wallclock.perf_counter()
         self.next_progress = self.wall_start + self.progress_period_s
         self.next_diagnostics = self.wall_start + self.diagnostics_period_s
         print(f"started {self.n_steps} steps ({self.mode}): all subscribers matched", flush=True)
         self.get_logger().info("all subscribers matched: step 0")
-        self._publish_sample()
         self._publish_diagnostics(*self._status())
+        self.to_publish = True
+        self._pump()
         if self.mode == "realtime":
             from rclpy.clock import Clock as RosClock, ClockType
 
@@ -303,8 +349,65 @@ class SimulatorNode(Node):
                                                 clock=RosClock(clock_type=ClockType.STEADY_TIME))
 
     # ---- per step ---------------------------------------------------------------------------
+    def _recorder_holds(self, step: int) -> bool:
+        """Whether the recorder acknowledged the sample of ``step`` (always, without one)."""
+        if self.recorder is None or self.record_window <= 0 or step < 0:
+            return True
+        return self.record_ack_ns >= wire.seconds_to_nanoseconds(step * self.dt)
+
+    def _pump(self) -> None:
+        """Publish the pending sample as soon as the recorder allows (lockstep: sample i once
+        i - record_window is acknowledged; the end once the last one is); while no segment is
+        waited for (all failed), step on at once. A loop, not a recursion."""
+        while self.to_publish and not self.done.done():
+            lockstep = self.mode == "lockstep"
+            if lockstep and not self._recorder_holds(self.step_index - self.record_window):
+                self._blocked()
+                return
+            self.blocked_since = None
+            self.to_publish = False
+            self._publish_sample()
+            if self.step_index >= self.n_steps:
+                self.finishing = True
+                self._finish_when_recorded()
+                return
+            if lockstep and not self.pending:
+                if not self.all_failed_said:
+                    self.all_failed_said = True
+                    message = (f"all segments failed {sorted(self.failed)}: stepping on at full "
+                               f"speed with zero actuation")
+                    self.get_logger().error(message)
+                    self._publish_diagnostics(DiagnosticStatus.WARN, message)
+                self._advance()
+
+    def _blocked(self) -> None:
+        now = wallclock.perf_counter()
+        if self.blocked_since is None:
+            self.blocked_since = now
+            self.record_stalls += 1
+
+    def _finish_when_recorded(self) -> None:
+        if self.done.done():
+            return
+        if self.mode == "lockstep" and not self._recorder_holds(self.step_index):
+            self._blocked()
+            return
+        self.blocked_since = None
+        self._finish_run(wallclock.perf_counter())
+
+    def _on_record_ack(self, msg: Int64) -> None:
+        if msg.data <= self.record_ack_ns:
+            return
+        self.record_ack_ns = int(msg.data)
+        if self.done.done() or not self.started:
+            return
+        if self.finishing:
+            self._finish_when_recorded()
+        elif self.to_publish:
+            self._pump()
+
     def _publish_sample(self) -> None:
-        """Publish /clock and every segment's state at t_i = step_index * dt."""
+        """Publish /clock, every segment's state and the backbone at t_i = step_index * dt."""
         t = self.step_index * self.dt
         self.prev_t_ns = self.t_ns if self.step_index > 0 else -1
         self.t_ns = wire.seconds_to_nanoseconds(t)
@@ -314,20 +417,33 @@ class SimulatorNode(Node):
         for k in self.segments:
             self.answered[k] = False
         self.pending = set(self.segments) - self.failed
-        self.waiting = self.mode == "lockstep"
+        # the answers to the last sample are never waited for (nor warned about)
+        self.waiting = self.mode == "lockstep" and self.step_index < self.n_steps
         self.publish_wall = wallclock.perf_counter()
         for k in self.segments:
             rows = self.rows[k]
             msg = pack_state(self.state_msgs[k], t, self.node_tuples[k], strain[rows], rate[rows])
+            if self.keys is not None:
+                msg.header.frame_id = command_auth.tag(
+                    self.keys[k], self.t_ns, msg.name,
+                    bytes(msg.position) + bytes(msg.velocity))
             self.state_pubs[k].publish(msg)
+        self._publish_backbone(t)
         if self.visualization_every > 0 and (self.step_index % self.visualization_every == 0
                                              or self.step_index >= self.n_steps):
-            self._publish_visualization(t)
+            self._publish_markers(t)
+        if self.recorder is not None and self.record_ack_ns >= 0:
+            lag = self.step_index - int(round(self.record_ack_ns / 1e9 / self.dt))
+            self.record_lag_max = max(self.record_lag_max, lag)
 
     def _check_command(self, k: int, msg: JointState) -> tuple[np.ndarray | None, str, str]:
         """(actuation (n, 6), "", "") of a well-formed command, else (None, kind, reason)."""
         n6 = 6 * len(self.node_tuples[k])
         try:
+            if self.keys is not None and not command_auth.verify(
+                    self.keys[k], stamp_ns(msg), msg.name, bytes(msg.effort),
+                    msg.header.frame_id):
+                return None, "auth", "not tagged with segment k's key (not its matched controller)"
             if len(msg.name) != n6 or len(msg.effort) != n6:
                 return None, "length", (f"{len(msg.name)} names and {len(msg.effort)} efforts, "
                                         f"expected {n6} of each")
@@ -345,6 +461,8 @@ class SimulatorNode(Node):
         return i >= 0 and wire.seconds_to_nanoseconds(i * self.dt) == t_ns
 
     def _on_command(self, k: int, msg: JointState) -> None:
+        if self.done.done() or self.finishing:
+            return  # the run is over: the answer to the last sample is nobody's concern
         actuation, kind, why = self._check_command(k, msg)
         t_ns = stamp_ns(msg)
         if actuation is None:
@@ -365,6 +483,11 @@ class SimulatorNode(Node):
                 if self.waiting and not self.answered[k]:
                     self.pending.add(k)
             return
+        if self.started and self.to_publish and t_ns == self.t_ns:
+            # the sample is stepped over and the next one waits for the recorder: a second
+            # answer to the current sample
+            self._reject(k, "stamp", f"a second answer to t = {t_ns / 1e9:.9f} s")
+            return
         if not self.waiting or t_ns != self.t_ns:
             self._reject(k, "stamp", f"stamp {t_ns / 1e9:.9f} s while waiting for "
                                      f"{self.t_ns / 1e9:.9f} s" if self.waiting else
@@ -380,6 +503,7 @@ class SimulatorNode(Node):
         self.pending.discard(k)
         if not self.pending:
             self._advance()
+            self._pump()
 
     def _clamp(self, k: int, actuation: np.ndarray) -> np.ndarray:
         """The command limited per component to max_force (fx fy fz) and max_moment (mx my mz)."""
@@ -415,9 +539,22 @@ class SimulatorNode(Node):
         return sum(self.rejections[j][c] for j in segs for c in kinds)
 
     def _watchdog(self) -> None:
+        if self.done.done():
+            return
+        now = wallclock.perf_counter()
+        if self.started and now >= self.next_graph_check:
+            self.next_graph_check = now + 0.5
+            self._check_graph()
+            if self.done.done():
+                return
+        if self.blocked_since is not None and now - self.blocked_since > self.record_timeout_s:
+            self._fail(f"the recorder acknowledged nothing for {self.record_timeout_s:.0f} s "
+                       f"(last: t = {self.record_ack_ns / 1e9:.6f} s): stopping, the run would "
+                       f"go unrecorded", self.step_index, self.step_index * self.dt)
+            return
         if not (self.started and self.waiting):
             return
-        if wallclock.perf_counter() - self.publish_wall < self.command_timeout_s:
+        if now - self.publish_wall < self.command_timeout_s:
             return
         for k in sorted(self.pending):
             self.timeouts[k] += 1
@@ -428,6 +565,31 @@ class SimulatorNode(Node):
         self.pending.clear()
         self._publish_diagnostics(*self._status())
         self._advance()
+        self._pump()
+
+    def _check_graph(self) -> None:
+        """Every 0.5 s of the run: the recorder still there (else stop: nothing would be
+        recorded), and foreign publishers on the command topics (reported)."""
+        if self.recorder is not None and (
+                self.ack_sub.get_publisher_count() < 1
+                or any(p.get_subscription_count() < 1 for p in self.state_pubs.values())):
+            self._fail("the recorder (a required node) is gone: stopping, the run would go "
+                       "unrecorded", self.step_index, self.step_index * self.dt)
+            return
+        for k, gids in self.matched_command_gids.items():
+            if not gids:
+                continue
+            pubs = self.get_publishers_info_by_topic(
+                wire.command_topic(k, self.params.namespace))
+            foreign = [e for e in pubs if bytes(e.endpoint_gid) not in gids]
+            if len(foreign) > self.foreign[k]:
+                names = ", ".join(f"{e.node_namespace.rstrip('/')}/{e.node_name}" for e in foreign)
+                self.get_logger().warning(
+                    f"segment {k}: {len(foreign)} publisher(s) on its command topic besides "
+                    f"its matched controller: {names}" +
+                    (" (their commands fail authentication)" if self.keys is not None else
+                     " (no run key: commands cannot be told apart; see docs/threat_model.md)"))
+            self.foreign[k] = max(self.foreign[k], len(foreign))
 
     def _tick(self) -> None:
         if self.done.done():
@@ -441,12 +603,14 @@ class SimulatorNode(Node):
                 self.offset[self.rows[k]] = item[1]
                 self.answered[k] = True
         self._advance()
+        self._pump()
         # at most one miss per tick (late, or a step slower than dt), so misses/ticks is a rate
         if late or wallclock.perf_counter() - now > self.dt:
             self.deadline_misses += 1
 
     def _advance(self) -> None:
-        """Step t_i -> t_{i+1} with the commands gathered for t_i, then publish t_{i+1}."""
+        """Step t_i -> t_{i+1} with the commands gathered for t_i; the sample of t_{i+1} is then
+        published by ``_pump`` (at once, or when the recorder has caught up)."""
         self.waiting = False
         heard = []
         for k in self.segments:
@@ -465,7 +629,6 @@ class SimulatorNode(Node):
                 self.get_logger().warning(f"test_tip_force {self.test_tip_force.tolist()} N "
                                           f"applied from t = {t_next:.6g} s")
             self.sim.set_actuation(self.offset)
-            self.sim.set_area_scale(self.scenario.area_scale(t_next, self.all_nodes))
             report = self.sim.step()
         except SolverError as exc:
             self._fail(f"solver error at step {self.step_index + 1} (t = {t_next:.6g} s): {exc}",
@@ -481,123 +644,13 @@ class SimulatorNode(Node):
         self.iterations_max = max(self.iterations_max, report.iterations)
         self.retries_total += report.retries
         self.residual_max = max(self.residual_max, report.residual)
-        self._publish_sample()
+        self.to_publish = True
         now = wallclock.perf_counter()
-        if self.step_index >= self.n_steps:
-            self._finish_run(now)
-            return
         if now >= self.next_progress:
             self._progress(now)
-        if now >= self.next_diagnostics:
+        if now >= self.next_diagnostics and self.step_index < self.n_steps:
             self.next_diagnostics = now + self.diagnostics_period_s
             self._publish_diagnostics(*self._status())
-
-    # ---- reporting ---------------------------------------------------------------------------
-    def _progress(self, now: float) -> None:
-        steps0, wall0 = self.progress_mark
-        if now > wall0 and wall0 > 0.0:
-            self.recent_rate = (self.step_index - steps0) / (now - wall0)
-        else:
-            self.recent_rate = self.step_index / max(now - self.wall_start, 1e-9)
-        self.progress_mark = (self.step_index, now)
-        self.next_progress = now + self.progress_period_s
-        print(f"progress {self.step_index}/{self.n_steps} {self.recent_rate:.1f} steps/s "
-              f"t={self.step_index * self.dt:.3f} s", flush=True)
-
-    def _status(self) -> tuple[bytes, str]:
-        problems = []
-        if self.failed:
-            problems.append(f"failed segments {sorted(self.failed)}")
-        rejected = self._rejected()
-        if rejected:
-            problems.append(f"{rejected} rejected commands")
-        clamped = sum(self.clamped.values())
-        if clamped:
-            problems.append(f"{clamped} clamped commands")
-        if self.deadline_misses:
-            problems.append(f"{self.deadline_misses} deadline misses")
-        if problems:
-            return DiagnosticStatus.WARN, "running: " + ", ".join(problems)
-        return DiagnosticStatus.OK, "running"
-
-    @staticmethod
-    def _key_values(values: dict) -> list[KeyValue]:
-        return [KeyValue(key=k, value=(f"{v:.6g}" if isinstance(v, float) else
-                                       str(v).lower() if isinstance(v, bool) else str(v)))
-                for k, v in values.items()]
-
-    def _values(self) -> dict:
-        wall = max(wallclock.perf_counter() - self.wall_start, 1e-9) if self.started else 0.0
-        rep = self.last_report
-        steps = max(self.step_index, 1)
-        return {
-            "mode": self.mode,
-            "scenario": self.scenario.name,
-            "step": self.step_index,
-            "n_steps": self.n_steps,
-            "time_s": self.step_index * self.dt,
-            "iterations": rep.iterations if rep else 0,
-            "mean_iterations": self.iterations_total / steps,
-            "max_iterations": self.iterations_max,
-            "residual": float(rep.residual) if rep else 0.0,
-            "max_residual": float(self.residual_max),
-            "retries": self.retries_total,
-            "segments_heard": ",".join(str(k) for k in self.heard_last_step),
-            "failed_segments": ",".join(str(k) for k in sorted(self.failed)),
-            "rejected_commands": self._rejected(),
-            **{f"rejected_{c}": self._rejected(kind=c) for c in REJECTION_KINDS},
-            "late_commands": sum(self.late.values()),
-            "clamped_commands": sum(self.clamped.values()),
-            "rejoins": sum(self.rejoins.values()),
-            "max_force": self.max_force,
-            "max_moment": self.max_moment,
-            "command_timeouts": sum(self.timeouts.values()),
-            "deadline_misses": self.deadline_misses,
-            "steps_per_s": (self.step_index / wall) if wall > 0 else 0.0,
-            "recent_steps_per_s": self.recent_rate,
-            "wall_time_s": wall,
-        }
-
-    def _segment_status(self, k: int) -> DiagnosticStatus:
-        failed = k in self.failed
-        level = DiagnosticStatus.WARN if failed else DiagnosticStatus.OK
-        message = "failed: no command within the timeout, zero actuation" if failed else "ok"
-        values = {
-            "heard_last_step": k in self.heard_last_step,
-            "failed": failed,
-            "command_timeouts": self.timeouts[k],
-            "zero_actuation_steps": self.zeroed_steps[k],
-            "rejected_commands": self._rejected(k),
-            **{f"rejected_{c}": self.rejections[k][c] for c in REJECTION_KINDS},
-            "late_commands": self.late[k],
-            "clamped_commands": self.clamped[k],
-            "rejoins": self.rejoins[k],
-            "last_rejection": self.last_rejection[k],
-        }
-        return DiagnosticStatus(level=level, name=f"soft_arm/simulator/segment_{k}",
-                                hardware_id="cosserat_sim", message=message,
-                                values=self._key_values(values))
-
-    def _publish_diagnostics(self, level: bytes, message: str, extra: dict | None = None) -> None:
-        msg = DiagnosticArray()
-        time_msg(self.step_index * self.dt, msg.header.stamp)
-        msg.status = [DiagnosticStatus(level=level, name="soft_arm/simulator",
-                                       hardware_id="cosserat_sim", message=message,
-                                       values=self._key_values({**self._values(),
-                                                                **(extra or {})}))]
-        msg.status += [self._segment_status(k) for k in self.segments]
-        self.diagnostics_pub.publish(msg)
-
-    def _publish_description(self) -> None:
-        arm = self.arm
-        text = json.dumps({
-            "arm": self.params.arm, "arm_name": arm.name, "scenario": self.scenario.name,
-            "actuation_model": arm.actuation_model, "timing": "sampled", "mode": self.mode,
-            "n_nodes": arm.n_nodes, "n_segments": arm.n_segments, "dt": arm.dt,
-            "length": arm.length, "amplitude_scale": self.scenario.amplitude_scale,
-            "n_steps": self.n_steps, "damping_time_s": arm.resolved_damping_time,
-        })
-        self.description_pub.publish(String(data=text))
 
     def _finish_run(self, now: float) -> None:
         wall = now - self.wall_start
@@ -613,16 +666,31 @@ class SimulatorNode(Node):
         self.get_logger().info(message)
         self._finish(EXIT_OK)
 
-    def _fail(self, message: str, step: int | None = None, t: float | None = None) -> None:
+    def _fail(self, message: str, step: int | None = None, t: float | None = None,
+              code: int = EXIT_RUN_FAILED) -> None:
         """ERROR status naming the step that failed (stopped_at_step / stopped_at_time_s: the
-        step the run could not reach; step / time_s: the last one done), then exit status 1."""
+        step the run could not reach; step / time_s: the last one done), then exit ``code``."""
+        if self.done.done():
+            return
         self.get_logger().error(message)
         print(f"error: {message}", file=sys.stderr, flush=True)
         extra = {"error": message}
         if step is not None:
             extra.update(stopped_at_step=int(step), stopped_at_time_s=float(t))
         self._publish_diagnostics(DiagnosticStatus.ERROR, message, extra)
-        self._finish(EXIT_RUN_FAILED)
+        self._finish(code)
+
+    def stop_requested(self, signal_name: str) -> None:
+        """SIGINT/SIGTERM: a clean stop (exit 0), said on /diagnostics."""
+        if self.done.done():
+            return
+        message = (f"stopped by {signal_name} after {self.step_index} of {self.n_steps} steps "
+                   f"(t = {self.step_index * self.dt:.6g} s)")
+        print(message, flush=True)
+        self.get_logger().info(message)
+        self._publish_diagnostics(DiagnosticStatus.WARN, message,
+                                  {"stopped_by": signal_name})
+        self._finish(EXIT_OK)
 
     def _finish(self, code: int) -> None:
         self.waiting = False
@@ -633,70 +701,36 @@ class SimulatorNode(Node):
         if not self.done.done():
             self.done.set_result(code)
 
-    # ---- visualization -----------------------------------------------------------------------
-    def _init_visualization(self) -> None:
-        n = self.arm.n_nodes
-        self.backbone_msg = PoseArray()
-        self.backbone_msg.header.frame_id = self.frame_id
-        self.poses = [Pose() for _ in range(n + 1)]
-        self.backbone_msg.poses = self.poses
-        self.boundaries = [0] + [int(self.rows[k][-1]) for k in self.segments]
-        line = Marker(ns="backbone", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
-        line.header.frame_id = self.frame_id
-        line.pose.orientation.w = 1.0
-        line.scale.x = 0.5 * self.arm.tip_radius + 0.5 * self.arm.base_radius
-        line.color = ColorRGBA(r=0.9, g=0.5, b=0.2, a=1.0)
-        spheres = Marker(ns="segment_boundaries", id=1, type=Marker.SPHERE_LIST, action=Marker.ADD)
-        spheres.header.frame_id = self.frame_id
-        spheres.pose.orientation.w = 1.0
-        d = 2.5 * self.arm.base_radius
-        spheres.scale.x = spheres.scale.y = spheres.scale.z = d
-        spheres.color = ColorRGBA(r=0.2, g=0.4, b=0.9, a=0.8)
-        self.line_points = [Point() for _ in range(n + 1)]
-        self.sphere_points = [Point() for _ in self.boundaries]
-        line.points = self.line_points
-        spheres.points = self.sphere_points
-        self.markers_msg = MarkerArray(markers=[line, spheres])
-
-    def _publish_visualization(self, t: float) -> None:
-        p = self.sim.positions.tolist()
-        q = self.sim.quaternions.tolist()  # (w, x, y, z)
-        for pose, point, (x, y, z), (qw, qx, qy, qz) in zip(self.poses, self.line_points, p, q):
-            pose.position.x, pose.position.y, pose.position.z = x, y, z
-            o = pose.orientation
-            o.w, o.x, o.y, o.z = qw, qx, qy, qz
-            point.x, point.y, point.z = x, y, z
-        for point, j in zip(self.sphere_points, self.boundaries):
-            point.x, point.y, point.z = p[j]
-        time_msg(t, self.backbone_msg.header.stamp)
-        self.backbone_pub.publish(self.backbone_msg)
-        for m in self.markers_msg.markers:
-            time_msg(t, m.header.stamp)
-        self.markers_pub.publish(self.markers_msg)
-
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if argv is None else argv)
+    from rclpy.signals import SignalHandlerOptions
+
+    from arm_interface.ros_params import StopSignal
+
+    rclpy.init(args=sys.argv if argv is None else argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignal()
     node = None
     code = EXIT_OK
     try:
         try:
             node = exit_on_config_error("simulator", SimulatorNode)
         except SolverError as exc:
-            print(f"simulator: initial static solve failed: {exc}", file=sys.stderr, flush=True)
+            print(f"simulator: error: initial static solve failed: {exc}", file=sys.stderr,
+                  flush=True)
             return EXIT_RUN_FAILED
-        except Exception as exc:  # bad parameters / arm / scenario
-            print(f"simulator: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-            return EXIT_STARTUP_FAILED
         executor = exit_on_config_error("simulator", lambda: make_executor(node))
-        if spin_until(executor, node.done):
-            code = int(node.done.result())
-            # let reliable writers deliver the last samples before the process goes away
-            spin_until(executor, None, timeout_s=0.5)
-        else:
-            code = EXIT_INTERRUPTED  # SIGINT: rclpy shut the context down
+        spin_until(executor, node.done, stop=stop)
+        if not node.done.done():
+            node.stop_requested(stop.signal_name or "shutdown")
+        code = int(node.done.result())
+        # let reliable writers deliver the last samples before the process goes away
+        spin_until(executor, None, timeout_s=0.5)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        code = EXIT_INTERRUPTED if node is None or not node.done.done() else code
+        code = EXIT_OK if node is None or not node.done.done() else int(node.done.result())
+    except Exception as exc:  # noqa: BLE001 - bad parameters / arm: one line, no traceback
+        print(f"simulator: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_STARTUP_FAILED if node is None else EXIT_RUN_FAILED
     finally:
         if node is not None:
             node.destroy_node()

@@ -7,7 +7,12 @@ Before step 0 a driver waits until everything in its ``wait_for_subscribers`` li
 - ``segment_controller_<k>`` (or ``segment_<k>_controller``): that node does, for segment k;
 - any other name (an observer such as the recorder): that node subscribes to every state topic,
   and /clock and /diagnostics are matched as often as the observers there ask;
-- and the driver's own publishers/subscriptions report the matched counts this implies.
+- and the driver's own publishers/subscriptions report the matched counts this implies;
+- an observer named ``recorder`` also publishes ``<ns>/recorder/ack`` (the lockstep
+  back-pressure: the driver waits for the recorder's acknowledgements, DESIGN.md section 6).
+
+A required node that was seen on the graph and then vanishes before step 0 has exited:
+``vanished`` names it, and the driver stops at once.
 """
 from __future__ import annotations
 
@@ -16,6 +21,10 @@ from dataclasses import dataclass, field
 from typing import Iterable
 
 from arm_interface import wire
+
+#: topic (under the namespace) of the recorder's acknowledgements, std_msgs/Int64: the stamp (ns)
+#: of the newest state sample it holds from every segment
+RECORDER_ACK_SUFFIX = "/recorder/ack"
 
 CONTROLLER_NAME = re.compile(
     r"^(?:.*/)?(?:segment_controller_([1-9][0-9]*)|segment_([1-9][0-9]*)_controller)$")
@@ -43,6 +52,10 @@ class WaitList:
             else:
                 wait.observers.append(name)
         return wait
+
+    def names(self) -> list[str]:
+        """The required nodes named in the list (controllers named, observers)."""
+        return sorted(self.controllers.values()) + self.observers
 
     def describe(self) -> list[str]:
         return (["controllers"] if self.any_controller else []) + \
@@ -84,6 +97,10 @@ def missing_subscribers(node, wait: WaitList, segments: Iterable[int], namespace
         if state_pubs[k].get_subscription_count() < needed:
             missing.append(f"{topic}: {state_pubs[k].get_subscription_count()} of "
                            f"{needed} subscriptions matched")
+    if "recorder" in wait.observers:
+        ack = wire.normalize_namespace(namespace) + RECORDER_ACK_SUFFIX
+        if not _has(node.get_publishers_info_by_topic(ack), "recorder"):
+            missing.append(f"recorder on {ack}")
     if wait.observers:
         for pub, topic in ((clock_pub, wire.CLOCK_TOPIC), (diagnostics_pub, wire.DIAGNOSTICS_TOPIC)):
             subs = node.get_subscriptions_info_by_topic(topic)
@@ -91,3 +108,36 @@ def missing_subscribers(node, wait: WaitList, segments: Iterable[int], namespace
             if pub.get_subscription_count() < want:
                 missing.append(f"{topic}: observers not matched yet")
     return missing
+
+
+def node_present(node_names: Iterable[tuple[str, str]], name: str) -> bool:
+    """Whether ``name`` (bare or with namespace) is among (name, namespace) pairs."""
+    for n, ns in node_names:
+        full = ns.rstrip("/") + "/" + n
+        if n == name or full == name or full.lstrip("/") == name.lstrip("/"):
+            return True
+    return False
+
+
+def vanished(node, wait: WaitList, seen: set[str]) -> list[str]:
+    """Required nodes seen before (``seen`` is updated) and gone from the graph now."""
+    present = node.get_node_names_and_namespaces()
+    gone = []
+    for name in wait.names():
+        if node_present(present, name):
+            seen.add(name)
+        elif name in seen:
+            gone.append(name)
+    return gone
+
+
+def command_publishers(node, wait: WaitList, k: int, namespace: str) -> set[bytes]:
+    """Endpoint gids of the command-k publishers of segment k's matched controller (the node
+    named in the list, or the one that subscribes state k and publishes command k)."""
+    topic, ctopic = wire.state_topic(k, namespace), wire.command_topic(k, namespace)
+    pubs = node.get_publishers_info_by_topic(ctopic)
+    name = wait.controllers.get(k)
+    if name is not None:
+        return {bytes(e.endpoint_gid) for e in pubs if _has([e], name)}
+    subs = {(e.node_namespace, e.node_name) for e in node.get_subscriptions_info_by_topic(topic)}
+    return {bytes(e.endpoint_gid) for e in pubs if (e.node_namespace, e.node_name) in subs}

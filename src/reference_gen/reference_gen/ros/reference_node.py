@@ -8,30 +8,46 @@ window [t_w, t_w + horizon] instead and renews it (a window starting half a hori
 sim time passes the window's middle; controllers keep the previous window until the new one
 arrives.
 
+It also publishes, once and transient-local (depth 1, reliable), ``<ns>/scenario``
+(std_msgs/String, JSON; docs/interfaces.md): what a report needs to rebuild the reference, since
+the plant knows no scenario: ``{"scenario", "amplitude_scale" (resolved), "ramp_time" (s of the
+published reference's ramp-in; scored against the paper's, without it), "duration" (s),
+"dt" (s), "n_steps", "arm", "arm_name", "actuation", "n_nodes", "tip_radius" (m, resolved),
+"namespace"}``.
+
 Parameters: the shared run parameters (reference_gen.ros.RUN_PARAMETERS) plus
-``duration`` (s, 0 = the scenario's) and ``horizon_s`` (s, 0 = the whole run).
+``duration`` (s, 0 = the scenario's) and ``horizon_s`` (s, 0 = the whole run). Exits (0) on
+SIGINT/SIGTERM and when the driver has been gone from the graph for 1 s.
 Run: ``python -m reference_gen.ros.reference_node --ros-args -p scenario:=bending -r __ns:=/arm``
 """
 from __future__ import annotations
 
+import json
 import sys
 
 import numpy as np
 import rclpy
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from arm_interface import wire
 from arm_interface.ros_wire import pack_reference, qos_profile
 from arm_interface.config import ParameterError
-from reference_gen.ros import (
-    declare_run_parameters,
+from arm_interface.ros_params import (
+    DriverWatch,
+    StopSignal,
     declare_typed,
     exit_on_config_error,
     make_executor,
-    run_scenario,
     spin_until,
 )
+from reference_gen.ros import declare_run_parameters, run_scenario
+
+#: topic (under the namespace) of the scenario description
+SCENARIO_SUFFIX = "/scenario"
 
 
 class ReferenceNode(Node):
@@ -55,10 +71,29 @@ class ReferenceNode(Node):
             k: self.create_publisher(JointTrajectory, wire.reference_topic(k, self.params.namespace), qos)
             for k in range(1, self.arm.n_segments + 1)
         }
+        self.duration = duration
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.scenario_pub = self.create_publisher(
+            String, wire.normalize_namespace(self.params.namespace) + SCENARIO_SUFFIX, latched)
+        self.scenario_pub.publish(String(data=json.dumps(self.description())))
+        self.driver = DriverWatch(self, wire.state_topic(1, self.params.namespace))
         self.window_start = 0
         self._publish_window(0)
         if self.horizon_s > 0.0 and self._window_end(0) < self.last_index:
             self.create_timer(0.05, self._renew)  # sim-time timer when use_sim_time is set
+
+    def description(self) -> dict:
+        """The ``<ns>/scenario`` JSON (see the module docstring)."""
+        p, arm = self.params, self.arm
+        return {"scenario": self.scenario.name,
+                "amplitude_scale": float(self.scenario.amplitude_scale),
+                "ramp_time": float(self.scenario.ramp_time),
+                "duration": float(self.duration), "dt": float(arm.dt),
+                "n_steps": int(round(self.duration / arm.dt)), "arm": p.arm,
+                "arm_name": arm.name, "actuation": arm.actuation_model,
+                "n_nodes": int(arm.n_nodes), "tip_radius": float(arm.tip_radius),
+                "namespace": p.namespace}
 
     def _window_end(self, start: int) -> int:
         if self.horizon_s <= 0.0:
@@ -89,21 +124,32 @@ class ReferenceNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if argv is None else argv)
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=sys.argv if argv is None else argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignal()
     node = None
     try:
         node = exit_on_config_error("reference", ReferenceNode)
-        spin_until(exit_on_config_error("reference", lambda: make_executor(node)))
+        executor = exit_on_config_error("reference", lambda: make_executor(node))
+        gone = Future()
+
+        def watch() -> None:
+            if node.driver.check() and not gone.done():
+                print("reference: the driver is gone: exiting", file=sys.stderr, flush=True)
+                gone.set_result(True)
+
+        spin_until(executor, gone, between=watch, stop=stop)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     except Exception as exc:  # a bad parameter: say so and exit non-zero
-        print(f"reference: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        print(f"reference: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         return 1
     finally:
         if node is not None:
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+        rclpy.try_shutdown()
     return 0
 
 

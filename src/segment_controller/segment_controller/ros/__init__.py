@@ -1,5 +1,5 @@
-"""ROS 2 node of the segment controller (one process per segment), and the gain parameters the
-nodes share (the controllers, and the simulator for its initial hold at the reference of t_0)."""
+"""ROS 2 node of the segment controller (one process per segment), and its gain parameters
+(checked here without ROS too: `soft-arm launch` validates them before starting anything)."""
 from __future__ import annotations
 
 from dataclasses import asdict, fields
@@ -9,7 +9,7 @@ def declare_gain_parameters(node):
     """Declare ``gains`` (a preset of segment_controller.law.GAIN_PRESETS, default DEFAULT_GAINS)
     and one parameter per ControlGains field (default: the preset's value); returns ControlGains.
     Raises ValueError for an unknown preset or an invalid gain."""
-    from reference_gen.ros import declare_typed
+    from arm_interface.ros_params import declare_typed
     from segment_controller.law import DEFAULT_GAINS, ControlGains
 
     preset = declare_typed(node, "gains", DEFAULT_GAINS)

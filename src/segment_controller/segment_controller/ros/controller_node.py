@@ -10,15 +10,26 @@ Rejoin: the law starts on the first sample this process answers (t_0, or any t_i
 started mid-run to replace a failed controller) and restarts the same way after a gap in the
 sample stamps: BDF reference history at rest on the current reference, error integral zero.
 
-Parameters: ``segment`` (1..n_segments), the gains ``p1 v1 p2 v2 km1 km2``, ``reference_rate``
-(bdf | analytic) and the shared run parameters (reference_gen.ros.RUN_PARAMETERS: arm, scenario,
-actuation, n_nodes, dt, amplitude_scale, namespace); run it with ``-p use_sim_time:=true``.
+Parameters: ``segment`` (1..n_segments), the gains ``p1 v1 p2 v2 km1 km2 i1 i2``,
+``reference_rate`` (bdf | analytic) and the arm parameters (arm_interface.ros_params.
+ARM_PARAMETERS: arm, actuation, n_nodes, dt, tip_radius, namespace: the controller's model of the
+arm); run it with ``-p use_sim_time:=true``. The node is named ``segment_controller_<segment>``
+unless remapped (``-r __node:=...``), so config/nodes.yaml's per-node keys apply to
+``ros2 run segment_controller segment_controller --ros-args -p segment:=3``.
 Run: ``python -m segment_controller.ros.controller_node --ros-args -p segment:=3
--r __node:=segment_controller_3 -r __ns:=/arm -p use_sim_time:=true``
+-r __ns:=/arm -p use_sim_time:=true``
+
+Only the matched driver: with a segment key (environment, arm_interface.command_auth) a state
+whose tag does not verify is dropped and counted; every command is tagged. A state stamp that
+is not the next sample (a jump ahead or back) restarts the law; only an exact repeat is skipped,
+so no stamp, however far in the future, silences the controller. The node exits (0) when the
+driver has been gone from the graph for 1 s, and on SIGINT/SIGTERM.
 """
 from __future__ import annotations
 
+import os
 import sys
+
 import numpy as np
 import rclpy
 from rclpy.node import Node
@@ -26,7 +37,7 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from arm_interface import wire
+from arm_interface import command_auth, wire
 from arm_interface.ros_wire import (
     WireError,
     duration_ns,
@@ -38,12 +49,14 @@ from arm_interface.ros_wire import (
     unpack_state,
 )
 from arm_interface.config import ParameterError
-from reference_gen.ros import (
-    declare_run_parameters,
+from arm_interface.ros_params import (
+    DriverWatch,
+    StopSignal,
+    arm_from_parameters,
+    declare_arm_parameters,
     declare_typed,
     exit_on_config_error,
     make_executor,
-    run_scenario,
     spin_until,
 )
 from reference_gen.scenarios import SegmentReference
@@ -91,17 +104,40 @@ class _Trajectory:
         return ref
 
 
+NODE_NAME = "segment_controller"
+
+
+def node_name(args: list[str] | None = None) -> str:
+    """``segment_controller_<segment>`` from the ``segment`` parameter of the command line or
+    params file (read by a short-lived probe node), or NODE_NAME when the name is remapped or
+    no segment is given."""
+    from rclpy.parameter import Parameter
+
+    probe = rclpy.create_node(NODE_NAME, allow_undeclared_parameters=True,
+                              automatically_declare_parameters_from_overrides=True)
+    try:
+        if probe.get_name() != NODE_NAME:  # -r __node:=... wins
+            return NODE_NAME
+        param = probe.get_parameter_or("segment", Parameter("segment", value=None))
+        value = param.value
+        if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+            return f"{NODE_NAME}_{value}"
+        return NODE_NAME
+    finally:
+        probe.destroy_node()
+
+
 class SegmentControllerNode(Node):
-    def __init__(self) -> None:
-        super().__init__("segment_controller")
+    def __init__(self, name: str = NODE_NAME) -> None:
+        super().__init__(name)
         self.segment_index = declare_typed(self, "segment", 0, "an integer in 1..n_segments")
         gains = declare_gain_parameters(self)
         timing = declare_typed(self, "timing", "sampled")
         if timing != "sampled":
             raise ParameterError("timing", f"expected 'sampled' over the wire, got {timing!r}")
         reference_rate = declare_typed(self, "reference_rate", "bdf")
-        self.params = declare_run_parameters(self)
-        arm = run_scenario(self.params).arm
+        self.params = declare_arm_parameters(self)
+        arm = arm_from_parameters(self.params)
         if not 1 <= self.segment_index <= arm.n_segments:
             raise ParameterError("segment", (
                 "missing: expected" if self.segment_index == 0 else "expected") +
@@ -124,6 +160,14 @@ class SegmentControllerNode(Node):
                                  qos_profile("reference"))
         self.state_subscription = None
         self.reference_received = Future()
+        key = os.environ.get(command_auth.SEGMENT_KEY_ENV, "")
+        try:
+            self.key = bytes.fromhex(key) if key else None
+        except ValueError:
+            raise ParameterError(command_auth.SEGMENT_KEY_ENV, "expected a hex key") from None
+        self.rejected_states = 0
+        self.no_reference_said = False
+        self.driver = DriverWatch(self, wire.state_topic(k, ns))
         self.get_logger().info(f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}")
 
     def _on_reference(self, msg: JointTrajectory) -> None:
@@ -168,8 +212,16 @@ class SegmentControllerNode(Node):
 
     def _on_state(self, msg: JointState) -> None:
         t_ns = stamp_ns(msg)
-        if self.last_stamp_ns is not None and t_ns <= self.last_stamp_ns:
-            return  # a repeated or out-of-order sample: the law's reference history moves forward
+        if self.key is not None and not command_auth.verify(
+                self.key, t_ns, msg.name, bytes(msg.position) + bytes(msg.velocity),
+                msg.header.frame_id):
+            self.rejected_states += 1
+            self.get_logger().warning(f"dropped a state at t = {t_ns / 1e9:.6f} s not tagged by "
+                                      f"the matched driver ({self.rejected_states} so far)",
+                                      throttle_duration_sec=1.0)
+            return
+        if t_ns == self.last_stamp_ns:
+            return  # a repeat: answered already
         try:
             t, nodes, strain, rate = unpack_state(msg)
             if nodes != self.nodes:
@@ -184,10 +236,14 @@ class SegmentControllerNode(Node):
             nxt = self._lookup(t_ns + dt_ns)
         if now is None or nxt is None:
             self.skipped += 1
-            self.get_logger().warning(
-                f"no reference for t = {t / 1.0:.6f} s and the next sample: not answering",
-                throttle_duration_sec=1.0)
+            if not self.no_reference_said:
+                self.no_reference_said = True
+                self.get_logger().error(
+                    f"segment {self.segment_index}: no reference for t = {t:.6f} s and the next "
+                    f"sample (reference node gone, or its horizon ran out): not answering; the "
+                    f"driver marks this segment failed (zero actuation)")
             return
+        self.no_reference_said = False
         try:
             if self.last_stamp_ns is None or abs(t_ns - self.last_stamp_ns - dt_ns) > STAMP_TOLERANCE_NS:
                 self._restart_law(now, t_ns)
@@ -199,24 +255,41 @@ class SegmentControllerNode(Node):
         # stamped with the state's own stamp (exact nanoseconds) so the simulator can match it
         pack_command(0.0, self.nodes, actuation, self.command_msg)
         self.command_msg.header.stamp = msg.header.stamp
+        if self.key is not None:
+            self.command_msg.header.frame_id = command_auth.tag(
+                self.key, t_ns, self.command_msg.name, bytes(self.command_msg.effort))
         self.pub.publish(self.command_msg)
         self.answered += 1
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if argv is None else argv)
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=sys.argv if argv is None else argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignal()
     node = None
     code = 0
     try:
-        node = exit_on_config_error("segment_controller", SegmentControllerNode)
+        name = exit_on_config_error("segment_controller", node_name)
+        node = exit_on_config_error("segment_controller", lambda: SegmentControllerNode(name))
         executor = exit_on_config_error("segment_controller", lambda: make_executor(node))
-        if spin_until(executor, node.reference_received):
+        gone = Future()
+
+        def watch() -> None:
+            if node.driver.check() and not gone.done():
+                print(f"{node.get_name()}: the driver is gone: exiting", file=sys.stderr,
+                      flush=True)
+                gone.set_result(True)
+
+        if spin_until(executor, node.reference_received, between=watch, stop=stop):
             node.subscribe_state()
-            spin_until(executor)
+            spin_until(executor, gone, between=watch, stop=stop)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     except Exception as exc:  # bad parameters or arm: a clear message and a non-zero exit
-        print(f"segment_controller: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        print(f"segment_controller: error: {type(exc).__name__}: {exc}", file=sys.stderr,
+              flush=True)
         code = 1
     finally:
         if node is not None:

@@ -1,0 +1,50 @@
+"""Message authentication of the per-step wire messages (imports no ROS).
+
+rclpy on this install gives no publisher identity with a message (message info holds time stamps
+and sequence numbers only; the EventsExecutor gives no message info at all), so "this command
+came from segment k's matched controller" cannot be read off DDS. Instead a run may carry a secret:
+the launcher draws a run key, gives the driver the run key (environment variable RUN_KEY_ENV) and
+each controller its own segment key only (SEGMENT_KEY_ENV; ``segment_key(run_key, k)``), never
+on a command line or on the wire. Each state and each command of segment k then carries
+``header.frame_id = "hmac-sha256:<hex>"`` over its stamp, names and values, keyed with segment k's
+key; a message whose tag does not verify is rejected before anything else looks at it. Without
+keys nothing is tagged and nothing is checked (a hardware driver that does not speak this).
+See docs/threat_model.md.
+"""
+from __future__ import annotations
+
+import hashlib
+import hmac
+import struct
+from typing import Sequence
+
+RUN_KEY_ENV = "SOFT_ARM_RUN_KEY"  #: driver: the run key (hex)
+SEGMENT_KEY_ENV = "SOFT_ARM_SEGMENT_KEY"  #: controller: its own segment's key (hex)
+PREFIX = "hmac-sha256:"
+
+
+def new_run_key() -> str:
+    """A fresh random run key (hex, 256 bits)."""
+    import secrets
+
+    return secrets.token_hex(32)
+
+
+def segment_key(run_key: str, k: int) -> bytes:
+    """Segment k's key, derived from the run key: a controller given it learns nothing of the
+    other segments' keys."""
+    return hmac.new(bytes.fromhex(run_key), f"soft-arm segment {int(k)}".encode(),
+                    hashlib.sha256).digest()
+
+
+def tag(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes) -> str:
+    """``hmac-sha256:<hex>`` over the stamp (int64 ns), the names and the value bytes."""
+    mac = hmac.new(key, struct.pack("<q", int(stamp_ns)), hashlib.sha256)
+    mac.update("\n".join(names).encode())
+    mac.update(bytes(values))
+    return PREFIX + mac.hexdigest()
+
+
+def verify(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes, text: str) -> bool:
+    """Whether ``text`` is the tag of this message under ``key`` (constant-time compare)."""
+    return hmac.compare_digest(tag(key, stamp_ns, names, values), str(text))

@@ -1,0 +1,298 @@
+"""ROS helpers every node shares: typed parameters, one-line configuration errors, the executor,
+bounded spinning, and the arm parameters (the plant's, and each controller's model of it).
+
+The arm parameters are all a plant needs (DESIGN.md section 1): a preset and its overrides.
+What only the reference node knows (the scenario) is in reference_gen.ros; gains in
+segment_controller.ros. Nothing here imports rclpy at module level, so the pure checks run
+without ROS.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, fields
+
+#: exit status of every executable for a bad parameter or arm description (before it starts)
+EXIT_CONFIG = 2
+
+#: Arm parameters (name -> default) of every node that models the arm. 0 / "" = the preset's.
+ARM_PARAMETERS: dict[str, object] = {
+    "arm": "hydrogel",  #: preset name or arm YAML path
+    "actuation": "",  #: active_stress | distributed_load; "" = the preset's
+    "n_nodes": 0,  #: N; 0 = the preset's
+    "dt": 0.0,  #: s; 0 = the preset's
+    "tip_radius": 0.0,  #: m; 0 = the preset's (the shear scenario's uniform arm: = base_radius)
+    "namespace": "/arm",  #: topic namespace of the wire contract
+}
+
+
+@dataclass(frozen=True)
+class ArmParameters:
+    """The arm parameters of one node (see ARM_PARAMETERS)."""
+
+    arm: str = "hydrogel"
+    actuation: str = ""
+    n_nodes: int = 0
+    dt: float = 0.0
+    tip_radius: float = 0.0
+    namespace: str = "/arm"
+
+
+#: preset keys that the arm parameters override -> the parameter's name
+_OVERRIDE_PARAMETERS = {"actuation_model": "actuation", "n_nodes": "n_nodes", "dt": "dt",
+                        "tip_radius": "tip_radius"}
+
+
+def check_arm_parameters(p) -> None:
+    """Checks that need no arm (``p``: anything with ArmParameters' fields); ParameterError."""
+    from arm_interface.config import ParameterError
+
+    if not str(p.arm).strip():
+        raise ParameterError("arm", "expected a preset name or an arm YAML path, got ''")
+    if p.n_nodes < 0:
+        raise ParameterError("n_nodes", f"expected an integer >= 1 (0 = the preset's), "
+                                        f"got {p.n_nodes}")
+    if p.dt < 0.0 or p.dt != p.dt:
+        raise ParameterError("dt", f"expected a number > 0 (s; 0 = the preset's), got {p.dt}")
+    if p.tip_radius < 0.0 or p.tip_radius != p.tip_radius:
+        raise ParameterError("tip_radius", f"expected a number > 0 (m; 0 = the preset's), "
+                                           f"got {p.tip_radius}")
+
+
+def arm_from_parameters(p):
+    """The ArmDescription of a preset with its overrides (actuation, N, dt, tip radius),
+    validated by arm_interface.config.load_arm. A bad override or an unknown preset is a
+    ParameterError naming the parameter; other errors a ConfigError naming the preset key."""
+    from arm_interface.config import ConfigError, ParameterError, load_arm
+
+    check_arm_parameters(p)
+    overrides: dict[str, object] = {}
+    if p.actuation:
+        overrides["actuation_model"] = p.actuation
+    if p.n_nodes != 0:
+        overrides["n_nodes"] = int(p.n_nodes)
+    if p.dt != 0.0:
+        overrides["dt"] = float(p.dt)
+    if p.tip_radius != 0.0:
+        overrides["tip_radius"] = float(p.tip_radius)
+    try:
+        return load_arm(p.arm, **overrides)
+    except ParameterError:
+        raise
+    except ConfigError as error:
+        if error.source.endswith("(override)") and error.key in _OVERRIDE_PARAMETERS:
+            raise ParameterError(_OVERRIDE_PARAMETERS[error.key],
+                                 f"{error.message} (arm {p.arm!r})") from None
+        if error.key is None and error.message.startswith("unknown; available presets"):
+            raise ParameterError("arm", f"unknown arm preset {p.arm!r}; expected one of the "
+                                        f"{error.message[len('unknown; '):]}") from None
+        if error.key is None and error.message == "no such arm description file":
+            raise ParameterError("arm", f"no such arm description file: {p.arm}") from None
+        raise
+
+
+def declare_typed(node, name: str, default, expected: str = ""):
+    """Declare parameter ``name`` and return its value, checked against ``default``'s type
+    (an integer is accepted for a float parameter: ``-p duration:=10``). ParameterError (one
+    line) otherwise, rather than rclpy's type exception; ``expected`` completes the message."""
+    from arm_interface.config import ParameterError
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    value = node.declare_parameter(name, default,
+                                   ParameterDescriptor(dynamic_typing=True)).value
+    kinds = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
+    kind = type(default)
+    ok = (isinstance(value, bool) if kind is bool else
+          isinstance(value, int) and not isinstance(value, bool) if kind is int else
+          isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else
+          isinstance(value, kind))
+    if not ok:
+        shown = "not set" if value is None else f"{value!r} ({type(value).__name__})"
+        raise ParameterError(name, f"expected {expected or kinds.get(kind, kind.__name__)}, "
+                                   f"got {shown}")
+    return kind(value) if kind in (int, float) else value
+
+
+def declare_numbers(node, name: str, default: list[float], expected: str = "a list of numbers"):
+    """Declare a list-of-numbers parameter that also takes integers (``[100, 0, 0]``); returns
+    a list of floats. ParameterError (one line) otherwise."""
+    from arm_interface.config import ParameterError
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    value = node.declare_parameter(name, list(default),
+                                   ParameterDescriptor(dynamic_typing=True)).value
+    if not isinstance(value, (list, tuple)) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise ParameterError(name, f"expected {expected}, got {value!r}")
+    return [float(v) for v in value]
+
+
+def declare_arm_parameters(node) -> ArmParameters:
+    """Declare ARM_PARAMETERS on an rclpy node and return their values (types checked)."""
+    values = {f.name: declare_typed(node, f.name, ARM_PARAMETERS[f.name])
+              for f in fields(ArmParameters)}
+    return ArmParameters(**values)
+
+
+def ros_parameter_args(p) -> list[str]:
+    """``-p name:=value`` arguments that reproduce the dataclass ``p`` on a command line."""
+    out: list[str] = []
+    for f in fields(p):
+        value = getattr(p, f.name)
+        if isinstance(value, str):
+            # quoted so ROS parses it as a string even when it looks like a number or is empty
+            text = "'" + value.replace("'", "") + "'"
+        elif isinstance(value, float):
+            text = repr(float(value))
+        else:
+            text = str(int(value))
+        out += ["-p", f"{f.name}:={text}"]
+    return out
+
+
+def one_line(error: BaseException) -> str:
+    """``str(error)`` on one line (whitespace runs collapsed)."""
+    text = " ".join(str(error).split())
+    return text or type(error).__name__
+
+
+def config_errors() -> tuple[type[BaseException], ...]:
+    """What a bad parameter or arm description raises while a node starts: ValueError (with
+    ConfigError, ParameterError) and rclpy's parameter exceptions."""
+    try:
+        from rclpy.exceptions import ParameterException
+    except ImportError:  # pragma: no cover - the pure-library use without rclpy
+        return (ValueError,)
+    return (ValueError, ParameterException)
+
+
+def exit_on_config_error(prog: str, build):
+    """``build()`` (a node's constructor, or any start-up check); on a configuration error print
+    one line ``<prog>: error: <message naming the key>`` to stderr, shut rclpy down and exit
+    with EXIT_CONFIG, before the node ever steps or publishes."""
+    try:
+        return build()
+    except config_errors() as error:
+        print(f"{prog}: error: {one_line(error)}", file=sys.stderr, flush=True)
+        try:
+            import rclpy
+
+            rclpy.try_shutdown()
+        except ImportError:  # pragma: no cover
+            pass
+        raise SystemExit(EXIT_CONFIG) from None
+
+
+EXECUTORS = ("events", "single")
+
+
+def make_executor(node):
+    """The executor named by the node's ``executor`` parameter (declared here): ``events``
+    (rclpy.experimental.EventsExecutor, about 2x the default executor's lockstep throughput,
+    DESIGN.md section 7; the default) or ``single`` (SingleThreadedExecutor)."""
+    kind = str(node.declare_parameter("executor", "events").value)
+    if kind not in EXECUTORS:
+        raise ValueError(f"parameter 'executor' must be one of {EXECUTORS}, got {kind!r}")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+    else:
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    return executor
+
+
+def spin_until(executor, future=None, timeout_s: float | None = None, slice_s: float = 0.25,
+               between=None, stop: "StopSignal | None" = None) -> bool:
+    """Run callbacks until ``future`` is done (None: until shutdown), ``timeout_s`` passes or the
+    context shuts down (SIGINT/SIGTERM). ``between()`` (optional) runs after every slice: with
+    the EventsExecutor timers do not fire on this install, so periodic checks go there.
+    ``stop`` (a StopSignal): return as soon as a stop was requested. Returns whether the
+    future is done.
+
+    Always spins in bounded slices: on this install (rclpy 7.1.5) EventsExecutor.spin() and
+    spin_until_future_complete() without a timeout busy-wait and never run a callback.
+    """
+    import time
+
+    import rclpy
+    from rclpy.task import Future
+
+    target = future if future is not None else Future()
+    end = None if timeout_s is None else time.monotonic() + timeout_s
+    while rclpy.ok() and not target.done() and not (stop is not None and stop.requested):
+        step = slice_s if end is None else min(slice_s, end - time.monotonic())
+        if step <= 0.0:
+            break
+        executor.spin_until_future_complete(target, timeout_sec=step)
+        if between is not None and not target.done():
+            between()
+            if target.done():
+                break
+    return target.done()
+
+
+class DriverWatch:
+    """Graph watch of a peer node: is some publisher still on ``topic``? A node calls
+    ``check()`` every ``period_s`` (from spin_until's ``between``): once the topic has had a
+    publisher and then has none for ``grace_s``, ``lost`` is set (the driver is gone)."""
+
+    def __init__(self, node, topic: str, grace_s: float = 1.0, period_s: float = 0.5):
+        import time
+
+        self.node, self.topic, self.grace_s, self.period_s = node, topic, grace_s, period_s
+        self.seen = False
+        self.absent_since: float | None = None
+        self.lost = False
+        self._next = time.monotonic()
+
+    def check(self) -> bool:
+        """True once the driver is lost (after it was seen)."""
+        import time
+
+        now = time.monotonic()
+        if self.lost or now < self._next:
+            return self.lost
+        self._next = now + self.period_s
+        if self.node.count_publishers(self.topic) > 0:
+            self.seen, self.absent_since = True, None
+        elif self.seen:
+            if self.absent_since is None:
+                self.absent_since = now
+            elif now - self.absent_since >= self.grace_s:
+                self.lost = True
+        return self.lost
+
+
+class StopSignal:
+    """SIGINT/SIGTERM as a clean stop. Install before spinning (with rclpy's own handlers off:
+    ``rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)``): the first signal sets
+    ``requested`` (the node finishes its work and exits 0); a second one, or ``hard_exit_s``
+    after the first, ends the process at once with ``os._exit`` (a node must never outlive its
+    launcher's stop: seen twice in 31 launches before this). ``done()`` is spin_until's
+    ``future``-like check."""
+
+    def __init__(self, hard_exit_s: float = 5.0, code: int = 0):
+        import signal
+
+        self.requested = False
+        self.signal_name = ""
+        self.hard_exit_s = hard_exit_s
+        self.code = code
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum, _frame) -> None:
+        import os
+        import signal
+        import threading
+
+        if self.requested:
+            os._exit(self.code)
+        self.requested = True
+        self.signal_name = signal.Signals(signum).name
+        timer = threading.Timer(self.hard_exit_s, os._exit, (self.code,))
+        timer.daemon = True
+        timer.start()
