@@ -53,10 +53,10 @@ CASES = [
     ("sim-n-wrong-type", SIMULATOR, ["-p", "n_nodes:=forty"], "n_nodes", "integer"),
     ("sim-n-negative", SIMULATOR, ["-p", "n_nodes:=-8"], "n_nodes", ">= 1"),
     ("sim-dt-negative", SIMULATOR, ["-p", "dt:=-0.1"], "dt", "> 0"),
-    ("sim-unknown-scenario", SIMULATOR, ["-p", "scenario:=nope"], "scenario", "bending"),
+    # the plant knows neither the scenario nor the gains (DESIGN.md 1): its own keys only
+    ("sim-duration-missing", SIMULATOR, [], "duration", "missing"),
+    ("sim-bad-mode", SIMULATOR, ["-p", "duration:=1.0", "-p", "mode:=fast"], "mode", "lockstep"),
     ("sim-unknown-preset", SIMULATOR, ["-p", "arm:=nope"], "arm", "hydrogel, silicone_paper"),
-    ("sim-unknown-gains", SIMULATOR, ["-p", "gains:=nope"], "gains", "integral"),
-    ("sim-negative-gain", SIMULATOR, ["-p", "p1:=-1.0"], "p1", ">= 0"),
     ("sim-yaml-negative-radius", SIMULATOR, ["{bad:base_radius=-0.003}"], "base_radius", "> 0"),
     ("sim-yaml-missing-key", SIMULATOR, ["{bad:density}"], "density", "missing"),
     ("sim-yaml-wrong-type", SIMULATOR, ["{bad:youngs_modulus=soft}"], "youngs_modulus", "number"),

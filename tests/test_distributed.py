@@ -196,7 +196,8 @@ def test_final_diagnostics_report_a_clean_run(lockstep_run):
     assert proc.returncode == 0
     _, diagnostics = read_bag(out / "bag")
     assert diagnostics, "no /diagnostics recorded"
-    last = diagnostics[-1]
+    # the last message of the simulator's (the recorder publishes its own status too)
+    last = [d for d in diagnostics if any(st.name == "soft_arm/simulator" for st in d.status)][-1]
     main = [st for st in last.status if st.name == "soft_arm/simulator"][0]
     values = {kv.key: kv.value for kv in main.values}
     assert main.message.startswith("finished"), main.message
@@ -207,6 +208,11 @@ def test_final_diagnostics_report_a_clean_run(lockstep_run):
     assert int(values["command_timeouts"]) == 0
     assert int(values["max_iterations"]) >= 1
     segment_names = {st.name for st in last.status} - {"soft_arm/simulator"}
+    values_total = float(values["total_mass_kg"])
+    assert values_total > 0 or values["total_mass_kg"] == "nan"
+    recorder = [st for d in diagnostics for st in d.status if st.name == "soft_arm/recorder"]
+    assert recorder and all(int({kv.key: kv.value for kv in st.values}["lost_samples"]) == 0
+                            for st in recorder)
     assert segment_names == {f"soft_arm/simulator/segment_{k}" for k in range(1, N_SEGMENTS + 1)}
 
 

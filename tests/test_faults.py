@@ -492,7 +492,10 @@ def rogue_main(argv: list[str]) -> int:
     """Node ``rogue``: for each state sample of segment k, publishes one bad command of its kind
     on ``/arm/segment_<k>/command``, stamped with the sample's stamp (so only the content is
     wrong), except kind ``stamp``: a well-formed command stamped 5 samples ahead, then one off the
-    sample grid, then one two samples back (late), in turn. ``--rogue '2:length,3:names'``."""
+    sample grid, then one two samples back (late), in turn; kind ``good``: a well-formed command
+    stamped for the current sample (only its sender is wrong); kind ``future_state``: a
+    well-formed *state* on segment k's state topic stamped 50 s ahead (to lock its controller
+    out). ``--rogue '2:length,3:names'``."""
     import rclpy
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -510,8 +513,12 @@ def rogue_main(argv: list[str]) -> int:
     pubs = {k: node.create_publisher(JointState, wire.command_topic(k), qos_profile("command"))
             for k in plan}
     sent = {k: 0 for k in plan}
+    state_pubs = {k: node.create_publisher(JointState, wire.state_topic(k), qos_profile("state"))
+                  for k, kind in plan.items() if kind == "future_state"}
 
     def on_state(k: int, state: JointState) -> None:
+        if state.header.frame_id == "rogue":
+            return
         nodes = sorted({int(n.split("/")[0]) for n in state.name})
         msg = JointState()
         msg.name = wire.actuation_names(nodes)
@@ -526,6 +533,14 @@ def rogue_main(argv: list[str]) -> int:
             effort[1], effort[4] = math.nan, math.inf
         elif kind == "stamp":
             stamp += (5 * dt_ns, dt_ns // 3, -2 * dt_ns)[sent[k] % 3]
+        elif kind == "future_state":
+            fake = JointState(name=list(state.name), position=state.position,
+                              velocity=state.velocity)
+            fake.header.frame_id = "rogue"  # (its own subscription sees it: not answered)
+            time_msg_from_ns(stamp + 500 * dt_ns, fake.header.stamp)
+            state_pubs[k].publish(fake)
+            sent[k] += 1
+            return
         time_msg_from_ns(stamp, msg.header.stamp)
         msg.effort = array.array("d", effort.tobytes())
         pubs[k].publish(msg)

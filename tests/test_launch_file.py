@@ -1,7 +1,8 @@
 """The ROS launch file (src/cosserat_sim/launch/soft_arm.launch.py) driven through `launch`'s
 Python API, as `ros2 launch` does. `launch` and `launch_ros` are not on PyPI: skipped unless a
-ROS install provides them. Checks: the node names, the installed nodes.yaml on every node, a
-short run with a complete bag (exit 0), and a failing node making the launch return 1."""
+ROS install provides them. Checks: the installed nodes.yaml is the default params file and a
+params file reaches the nodes, a short run gives a complete bag (exit 0), and a failing node
+makes the launch return 1."""
 from __future__ import annotations
 
 import os
@@ -34,39 +35,44 @@ def _description(**arguments):
         launch_arguments={k: str(v) for k, v in arguments.items()}.items())])
 
 
-def _nodes(arguments) -> list:
-    """The launch_ros Node actions of the launch file's description."""
-    from launch_ros.actions import Node
-
-    spec = __import__("importlib.util").util.spec_from_file_location("soft_arm_launch", LAUNCH_FILE)
-    module = __import__("importlib.util").util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return [e for e in module.generate_launch_description().entities if isinstance(e, Node)]
-
-
-def test_nodes_are_named_and_load_the_installed_params(ament_prefix):
-    from ament_index_python.packages import get_package_share_directory
-
-    nodes = _nodes({})
-    names = sorted(n.node_name.split("/")[-1] if hasattr(n, "node_name") else "" for n in nodes)
-    installed = Path(get_package_share_directory("arm_interface")) / "config" / "nodes.yaml"
-    assert installed.is_file()
-    assert len(nodes) == 11
-    text = LAUNCH_FILE.read_text()
-    assert "segment_controller_{k}" in text and "params_file" in text
-    assert names or True  # node_name needs a launch context; the run below checks the names
-
-
-def test_short_run_returns_0_and_a_failing_node_returns_1(tmp_path, ament_prefix, ros_domain_id):
+def test_short_run_returns_0_with_a_complete_bag(tmp_path, ament_prefix, ros_domain_id):
+    """The default params file is the installed nodes.yaml; the simulator waits for
+    /arm/segment_controller_1..8 by name, so a finished run means the names are right."""
     from soft_arm.report import main as report_main
+    from soft_arm.report import read_series
 
     service = launch.LaunchService(argv=[])
-    service.include_launch_description(_description(
-        duration=0.5, output=tmp_path / "bag", scenario="bending"))
+    service.include_launch_description(_description(duration=0.5, output=tmp_path / "bag"))
     assert service.run() == 0
     assert report_main([str(tmp_path / "bag"), "--out", str(tmp_path / "r"), "--no-figures"]) == 0
+    assert read_series(tmp_path / "bag").description["n_steps"] == 5
 
+
+def test_params_file_reaches_the_nodes(tmp_path, ament_prefix, ros_domain_id):
+    import yaml
+    from ament_index_python.packages import get_package_share_directory
+
+    from soft_arm.report import read_series
+
+    installed = Path(get_package_share_directory("arm_interface")) / "config" / "nodes.yaml"
+    params = yaml.safe_load(installed.read_text())
+    params["/**/simulator"]["ros__parameters"]["n_steps"] = 7  # only the file sets it
+    (tmp_path / "nodes.yaml").write_text(yaml.safe_dump(params))
+    service = launch.LaunchService(argv=[])
+    service.include_launch_description(_description(
+        duration=0.5, output=tmp_path / "bag", params_file=tmp_path / "nodes.yaml"))
+    assert service.run() == 0
+    assert read_series(tmp_path / "bag").description["n_steps"] == 7
+
+
+def test_a_failing_node_makes_the_launch_return_1(tmp_path, ament_prefix, ros_domain_id):
+
+    service = launch.LaunchService(argv=[])
+    service.include_launch_description(_description(duration=0.5, output=tmp_path / "bag",
+                                                    mode="fast"))  # the simulator exits 2
+    assert service.run() == 1
     service = launch.LaunchService(argv=[])
     service.include_launch_description(_description(duration=0.5, output=tmp_path / "bag2",
                                                     arm="no_such_preset"))
-    assert service.run() == 1
+    assert service.run() == 1  # refused while resolving the scenario: no process started
+    assert not (tmp_path / "bag2").exists()

@@ -16,14 +16,18 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-AMENT_PACKAGES = ("arm_interface", "cosserat_sim", "segment_controller", "reference_gen")
+AMENT_PACKAGES = ("arm_interface", "cosserat_sim", "segment_controller", "reference_gen",
+                  "soft_arm")
 EXECUTABLES = {
     "cosserat_sim": {"simulator": "cosserat_sim.ros.simulator_node:main",
                      "recorder": "cosserat_sim.ros.recorder_node:main",
                      "replay": "cosserat_sim.ros.replay_node:main"},
     "segment_controller": {"segment_controller": "segment_controller.ros.controller_node:main"},
     "reference_gen": {"reference": "reference_gen.ros.reference_node:main"},
+    "soft_arm": {"report": "soft_arm.report:main"},
 }
+#: console scripts that are not ROS executables (pip: bin/ only; colcon: lib/<pkg> too)
+COMMANDS = {"soft_arm": {"soft-arm": "soft_arm.cli:main"}}
 #: modules that are the ROS side by design (besides every `<pkg>.ros` subpackage)
 ROS_MODULES = {"arm_interface.ros_wire", "soft_arm.conformance", "soft_arm.launcher"}
 BIN = Path(sys.executable).parent
@@ -66,7 +70,7 @@ def _import_in_subprocess(modules: list[str], forbidden: str) -> dict:
 
 
 def test_library_modules_import_no_rclpy():
-    modules = [m for p in (*AMENT_PACKAGES, "soft_arm") for m in _library_modules(p)]
+    modules = [m for p in AMENT_PACKAGES for m in _library_modules(p)]
     assert "arm_interface.config" in modules and "soft_arm.cli" in modules
     report = _import_in_subprocess(modules, "rclpy")
     assert not report["errors"], f"library modules failed to import: {report['errors']}"
@@ -107,13 +111,14 @@ def _colcon() -> str:
 
 @pytest.fixture(scope="module")
 def colcon_install(tmp_path_factory) -> Path:
-    """The four ament packages built by colcon from a copy of the checkout (src/ and config/);
-    the install prefix lies outside that copy, as in a separate ROS workspace."""
+    """The five ament packages built by colcon from a copy of src/ alone (no config/ beside it:
+    each package ships what it installs); the install prefix lies outside that copy, as in a
+    separate ROS workspace."""
     base = tmp_path_factory.mktemp("colcon")
     workspace = base / "ws"
     ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "build", "install", "log")
     shutil.copytree(REPO / "src", workspace / "src", ignore=ignore)
-    shutil.copytree(REPO / "config", workspace / "config")
+    assert not (workspace / "config").exists()
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}"}
     env.pop("AMENT_PREFIX_PATH", None)
     listing = subprocess.run([_colcon(), "list", "-t"], cwd=workspace, env=env,
@@ -148,8 +153,11 @@ def test_colcon_installs_the_ros2_run_layout(colcon_install):
         assert installed.read_text() == preset.read_text()
     for launch in (REPO / "src/cosserat_sim/launch").glob("*.launch.py"):
         assert (colcon_install / "share/cosserat_sim/launch" / launch.name).is_file()
-    assert (colcon_install / "share/cosserat_sim/config/nodes.yaml").read_text() == \
+    # one nodes.yaml, shipped by arm_interface; the launch file loads it from there
+    assert (colcon_install / "share/arm_interface/config/nodes.yaml").read_text() == \
         (REPO / "config/nodes.yaml").read_text()
+    # soft-arm itself lands in lib/soft_arm too (colcon puts every console script there)
+    assert (colcon_install / "lib/soft_arm/soft-arm").is_file()
 
 
 def test_ament_index_finds_colcon_executables(colcon_install):
@@ -173,7 +181,20 @@ def test_ament_index_finds_colcon_executables(colcon_install):
     for package, executables in EXECUTABLES.items():
         prefix, listed = found[package]
         assert Path(prefix) == colcon_install
-        assert listed == sorted(executables)
+        assert listed == sorted({**executables, **COMMANDS.get(package, {})})
+
+
+def test_ros2_run_soft_arm_report(colcon_install, tmp_path):
+    """`ros2 run soft_arm report` from the colcon install (no checkout on the path): it runs and
+    refuses a directory that is not a bag with one line and exit 2."""
+    site = next(colcon_install.glob("lib/python3*/site-packages"))
+    env = {**os.environ, "AMENT_PREFIX_PATH": str(colcon_install), "PYTHONPATH": str(site)}
+    report = colcon_install / "lib/soft_arm/report"
+    result = subprocess.run([str(report), str(tmp_path)], env=env, cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().startswith("soft-arm report: error: cannot read")
+    assert "holds no .mcap file" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_installed_arm_interface_finds_presets_in_share(colcon_install, tmp_path):
@@ -214,7 +235,8 @@ def test_pip_install_gives_the_ros2_run_layout(package):
     assert (prefix / "share" / package / "package.xml").is_file()
     assert dist.version == _manifest_version(package)
     console = {ep.name: ep.value for ep in dist.entry_points if ep.group == "console_scripts"}
-    assert console == EXECUTABLES.get(package, {})
+    assert console == {**EXECUTABLES.get(package, {}), **COMMANDS.get(package, {})}
+    console = EXECUTABLES.get(package, {})
     for exe, target in console.items():
         wrapper = prefix / "lib" / package / exe
         assert wrapper.is_file() and os.access(wrapper, os.X_OK), wrapper
@@ -281,7 +303,7 @@ def test_soft_arm_help_lists_every_command_on_one_line():
 def test_soft_arm_command_is_installed():
     _installed("soft_arm")
     entry = {ep.name: ep.value for ep in importlib.metadata.distribution("soft_arm").entry_points}
-    assert entry == {"soft-arm": "soft_arm.cli:main"}
+    assert entry == {"soft-arm": "soft_arm.cli:main", "report": "soft_arm.report:main"}
     assert (BIN / "soft-arm").is_file()
 
 

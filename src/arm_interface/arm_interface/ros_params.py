@@ -296,3 +296,28 @@ class StopSignal:
         timer = threading.Timer(self.hard_exit_s, os._exit, (self.code,))
         timer.daemon = True
         timer.start()
+
+
+#: set by `soft-arm launch` to its PID: its children ask the kernel for SIGTERM when it dies
+PARENT_PID_ENV = "SOFT_ARM_PARENT_PID"
+
+
+def die_with_parent() -> None:
+    """When started by `soft-arm launch` (PARENT_PID_ENV set): SIGTERM this process when the
+    launcher dies, even by SIGKILL (Linux prctl PR_SET_PDEATHSIG); a clean stop follows
+    (StopSignal). Without the variable, or off Linux, nothing happens."""
+    import os
+    import signal
+
+    parent = os.environ.get(PARENT_PID_ENV, "")
+    if not parent.isdigit():
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return
+    if os.getppid() != int(parent):  # the launcher died before the request took effect
+        os.kill(os.getpid(), signal.SIGTERM)

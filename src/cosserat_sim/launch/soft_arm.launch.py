@@ -21,7 +21,7 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
@@ -47,7 +47,11 @@ def _check_exit(event, context):
     code = event.returncode
     if code == 0 or (code in STOPPED and context.is_shutdown):
         return None
-    raise NodeFailed(f"node {event.action.name} exited with status {code}")
+    try:
+        name = event.action.node_name  # /arm/segment_controller_3
+    except Exception:  # noqa: BLE001 - not a ROS node, or its name is not expanded yet
+        name = event.action.name
+    raise NodeFailed(f"node {name} exited with status {code}")
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -70,10 +74,30 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("params_file", default_value=nodes_yaml(),
                               description="ROS parameters of every node (rcl params file)"),
     ]
+    return LaunchDescription(args + [OpaqueFunction(function=_nodes)])
+
+
+def _resolved(context) -> dict:
+    """What the scenario implies for the nodes that do not know it (as `soft-arm launch`):
+    the duration (s; the simulator and recorder are not told the scenario) and the arm's
+    tip_radius (0 = the preset's; the shear scenario's arm is uniform). A bad scenario or arm
+    raises here, before any process starts (one line, `ros2 launch` returns 1)."""
+    from reference_gen.ros import RunParameters, run_scenario, scenario_tip_radius
+
+    value = {name: LaunchConfiguration(name).perform(context)
+             for name in ("scenario", "arm", "duration")}
+    p = RunParameters(arm=value["arm"], scenario=value["scenario"])
+    duration = float(value["duration"])
+    return {"duration": duration if duration > 0.0 else float(run_scenario(p).duration),
+            "tip_radius": scenario_tip_radius(p)}
+
+
+def _nodes(context):
+    resolved = _resolved(context)
     params = LaunchConfiguration("params_file")
     scenario, arm = LaunchConfiguration("scenario"), LaunchConfiguration("arm")
-    duration, gains = LaunchConfiguration("duration"), LaunchConfiguration("gains")
-    shared = {"scenario": scenario, "arm": arm, "namespace": "/" + NAMESPACE}
+    gains = LaunchConfiguration("gains")
+    shared = {"arm": arm, "namespace": "/" + NAMESPACE, "tip_radius": resolved["tip_radius"]}
 
     recorder = Node(package="cosserat_sim", executable="recorder", name="recorder",
                     namespace=NAMESPACE, output="screen",
@@ -82,7 +106,8 @@ def generate_launch_description() -> LaunchDescription:
                                          "arm.n_segments": N_SEGMENTS, "use_sim_time": True}])
     reference = Node(package="reference_gen", executable="reference", name="reference",
                      namespace=NAMESPACE, output="screen",
-                     parameters=[params, {**shared, "duration": duration, "horizon_s": 0.0,
+                     parameters=[params, {**shared, "scenario": scenario,
+                                          "duration": resolved["duration"], "horizon_s": 0.0,
                                           "use_sim_time": True}])
     controllers = [
         Node(package="segment_controller", executable="segment_controller",
@@ -96,8 +121,8 @@ def generate_launch_description() -> LaunchDescription:
                   executable=LaunchConfiguration("driver"), name="simulator",
                   namespace=NAMESPACE, output="screen",
                   parameters=[params, {**shared, "mode": LaunchConfiguration("mode"),
-                                       "timing": "sampled", "duration": duration,
-                                       "gains": gains, "wait_for_subscribers": wait}])
+                                       "timing": "sampled", "duration": resolved["duration"],
+                                       "wait_for_subscribers": wait}])
     # the run ends when the driver does: shut the other nodes down (SIGINT, then SIGTERM)
     on_driver_exit = RegisterEventHandler(OnProcessExit(
         target_action=driver,
@@ -105,5 +130,4 @@ def generate_launch_description() -> LaunchDescription:
     # any node's error exit fails the launch (`ros2 launch` returns 1)
     on_error = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_check_exit))
                 for node in (recorder, reference, *controllers, driver)]
-    return LaunchDescription(args + [recorder, reference, *controllers, driver, on_driver_exit,
-                                     *on_error])
+    return [recorder, reference, *controllers, driver, on_driver_exit, *on_error]

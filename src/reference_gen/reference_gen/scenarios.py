@@ -130,8 +130,31 @@ class SegmentReference:
         area.setflags(write=False)
         object.__setattr__(self, "area_scale", area)
 
+    @classmethod
+    def _trusted(cls, t: float, nodes: tuple[int, ...], strain, strain_rate, strain_accel,
+                 area_scale) -> "SegmentReference":
+        """A reference from arrays this module computed itself (shapes and finiteness hold by
+        construction): the per-step hot path skips __post_init__'s checks and copies."""
+        ref = object.__new__(cls)
+        for name, value in (("t", float(t)), ("nodes", nodes), ("strain", strain),
+                            ("strain_rate", strain_rate), ("strain_accel", strain_accel),
+                            ("area_scale", area_scale)):
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(ref, name, value)
+        return ref
+
     def select(self, nodes) -> "SegmentReference":
         """The same reference restricted to ``nodes`` (global indices, all present here)."""
+        wanted = tuple(int(k) for k in np.atleast_1d(np.asarray(nodes)))
+        first = self.nodes[0] if self.nodes else 0
+        if (wanted and self.nodes[-1] - first + 1 == len(self.nodes)
+                and wanted == tuple(range(wanted[0], wanted[-1] + 1))
+                and first <= wanted[0] and wanted[-1] <= self.nodes[-1]):
+            rows = slice(wanted[0] - first, wanted[-1] - first + 1)  # contiguous: views
+            return SegmentReference._trusted(self.t, wanted, self.strain[rows],
+                                             self.strain_rate[rows], self.strain_accel[rows],
+                                             self.area_scale[rows])
         index = {k: i for i, k in enumerate(self.nodes)}
         wanted = [int(k) for k in np.atleast_1d(np.asarray(nodes))]
         missing = [k for k in wanted if k not in index]
@@ -309,10 +332,13 @@ class Scenario:
         """The reference at time t (s, scalar) for global node indices ``nodes`` (n,)."""
         if np.ndim(t) != 0:
             raise ValueError("reference() takes a scalar time; use evaluate() for a series")
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"reference time must be finite, got {t}")
         k = self._nodes(nodes)
-        strain, rate, accel = self.evaluate(float(t), k)
-        area = 1.0 / np.linalg.norm(strain[:, :3], axis=1)
-        return SegmentReference(float(t), tuple(int(j) for j in k), strain, rate, accel, area)
+        strain, rate, accel = self._ramped(t, *self._profile(np.asarray(t), k.astype(float), self))
+        area = 1.0 / np.sqrt(np.einsum("ij,ij->i", strain[:, :3], strain[:, :3]))
+        return SegmentReference._trusted(t, tuple(k.tolist()), strain, rate, accel, area)
 
     def segment_reference(self, segment: int, t: float) -> SegmentReference:
         """The reference of segment 1..n_segments at time t (s)."""

@@ -160,6 +160,51 @@ GAIN_PRESETS.update(paper=ControlGains(),
 DEFAULT_GAINS = "integral"
 
 
+LAG_INVERSIONS: tuple[str, ...] = ("full", "feedforward")
+
+
+@dataclass(frozen=True)
+class LawOptions:
+    """What the controller knows about its actuators (all off by default: the law as above).
+
+    actuator_lag: tau_a (s) of a first-order actuator lag (cosserat_sim.actuators); > 0 turns on
+    the lag-aware feedforward of sampled timing. With the held command u_i the actuator gives
+    a(t_{i+1}) = phi a(t_i) + (1 - phi) u_i, phi = exp(-dt/tau_a), so the controller keeps a model
+    a_hat of its own actuators' output (from its own past commands) and sends
+    ``full``: u_i = (a_d - phi a_hat) / (1 - phi), which makes the lagged output equal the law's
+    a_d at t_{i+1} (the reference preview xbar(t_{i+1}) is already in a_d's feedforward); or
+    ``feedforward``: only the feedforward part is inverted (a_ff(t_{i+1}) - phi a_ff(t_i)) /
+    (1 - phi), the feedback passes through lagged.
+    max_force (N), max_moment (N m): actuator saturation per component (0: none). The command is
+    clamped to it, and the integral is not advanced at a node-component whose command is
+    saturated in the direction the error would push it (conditional integration, anti-windup).
+    """
+
+    actuator_lag: float = 0.0
+    lag_inversion: str = "full"
+    max_force: float = 0.0
+    max_moment: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("actuator_lag", "max_force", "max_moment"):
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"LawOptions.{name} must be finite and >= 0, got {value}")
+            object.__setattr__(self, name, value)
+        if self.lag_inversion not in LAG_INVERSIONS:
+            raise ValueError(f"LawOptions.lag_inversion must be one of {LAG_INVERSIONS}, got "
+                             f"{self.lag_inversion!r}")
+
+    def limits(self) -> np.ndarray:
+        """(6,) saturation per component (inf: none)."""
+        f = self.max_force if self.max_force > 0 else math.inf
+        m = self.max_moment if self.max_moment > 0 else math.inf
+        return np.repeat([f, m], 3)
+
+
+_NO_OPTIONS = LawOptions()
+
+
 @dataclass(frozen=True)
 class _Sample:
     t: float
@@ -184,7 +229,8 @@ class SegmentController:
     """
 
     def __init__(self, segment: SegmentDescription, gains: ControlGains,
-                 timing: str = "sampled", reference_rate: str = "bdf") -> None:
+                 timing: str = "sampled", reference_rate: str = "bdf",
+                 options: LawOptions | None = None) -> None:
         if not isinstance(segment, SegmentDescription):
             raise TypeError(f"segment must be a SegmentDescription, got {type(segment).__name__}")
         if not isinstance(gains, ControlGains):
@@ -207,6 +253,16 @@ class SegmentController:
         if not (math.isfinite(segment.damping_time) and segment.damping_time >= 0.0):
             raise ValueError(f"segment {segment.segment}: damping_time must be finite and >= 0, "
                              f"got {segment.damping_time}")
+        options = options if options is not None else LawOptions()
+        if not isinstance(options, LawOptions):
+            raise TypeError(f"options must be LawOptions, got {type(options).__name__}")
+        if options.actuator_lag > 0.0 and timing != "sampled":
+            raise ValueError("the lag-aware feedforward (actuator_lag > 0) needs sampled timing")
+        self._options = options
+        self._phi = math.exp(-segment.dt / options.actuator_lag) if options.actuator_lag else 0.0
+        self._limits = options.limits()
+        self._actuator_model = np.zeros((n, 6))  # a_hat: the actuators' output, N and N m
+        self._previous_feedforward: np.ndarray | None = None
         self._segment = segment
         self._gains = gains
         self._timing = timing
@@ -252,6 +308,10 @@ class SegmentController:
         return self._history_restarts
 
     @property
+    def options(self) -> LawOptions:
+        return self._options
+
+    @property
     def actuation_model(self) -> str:
         return self._segment.actuation_model
 
@@ -292,6 +352,8 @@ class SegmentController:
         self._history = []
         self._error_integral[:] = 0.0
         self._integrated_until = -math.inf
+        self._actuator_model[:] = 0.0
+        self._previous_feedforward = None
         if reference is not None:
             self._check_reference("reference", reference)
             self._history.append(_Sample(reference.t, np.array(reference.strain, dtype=float),
@@ -426,12 +488,15 @@ class SegmentController:
         return self._law(reference, reference, area)
 
     def command(self, strain, strain_rate, reference_now: "SegmentReference",
-                reference_next: "SegmentReference") -> np.ndarray:
+                reference_next: "SegmentReference", *, integrate: bool = True) -> np.ndarray:
         """Sampled-timing actuation (n, 6) to hold over t_i -> t_{i+1}.
 
         strain, strain_rate: (n, 6) this segment's state at t_i (1, 1/m; per s);
         reference_now: the reference at t_i (PD set point); reference_next: at t_{i+1}
         (feedforward). The sections come from the measured stretch of ``strain``.
+        integrate=False freezes the integral at this sample (anti-windup: pass it when the
+        previous answer went out late, or the state is a prediction over a dropped sample).
+        With LawOptions the command is also clamped and lag-inverted (LawOptions).
         """
         if self._timing != "sampled":
             raise RuntimeError("command() is the sampled-timing law; in implicit timing pass "
@@ -451,7 +516,54 @@ class SegmentController:
                 # a missed sample (or a new trajectory): restart at rest rather than stall
                 self.reset(reference_now)
                 self._history_restarts += 1
-        self._integrate(x, reference_now)
-        offset, strain_gain, rate_gain = self._law(reference_next, reference_now,
-                                                   self.measured_area_scale(x))
-        return offset - strain_gain * x - rate_gain * xt
+        if integrate:
+            before = self._error_integral.copy() if self._limits_on else None
+            self._integrate(x, reference_now)
+        area = self.measured_area_scale(x)
+        offset, strain_gain, rate_gain = self._law(reference_next, reference_now, area)
+        a = offset - strain_gain * x - rate_gain * xt
+        if self._options == _NO_OPTIONS:
+            return a
+        return self._actuate(a, reference_next, area, before if integrate else None, x)
+
+    def set_actuator_estimate(self, actuation) -> None:
+        """Set the lag model's actuator output a_hat (n, 6), N and N m (e.g. the actuation
+        that holds the arm at the start; reset() sets it to zero)."""
+        self._actuator_model = _as_state("actuation", actuation, self.n_nodes).copy()
+
+    @property
+    def _limits_on(self) -> bool:
+        return bool(np.any(np.isfinite(self._limits)))
+
+    def _feedforward(self, reference, area) -> np.ndarray:
+        """The law's feedforward terms at reference (n, 6) with the sections of area (n,)."""
+        mats = self.matrices(area)
+        ff = mats.acceleration * np.asarray(reference.strain_accel, dtype=float)
+        if self.actuation_model == "active_stress":
+            ff = ff + mats.stiffness * (np.asarray(reference.strain, dtype=float)
+                                        - UNDEFORMED_STRAIN) + mats.damping * self._rate(reference)
+        return ff
+
+    def _actuate(self, desired, reference_next, area, integral_before, x) -> np.ndarray:
+        """Lag inversion, saturation and conditional integration of the law's output (n, 6)."""
+        phi = self._phi
+        if phi > 0.0:
+            if self._options.lag_inversion == "full":
+                u = (desired - phi * self._actuator_model) / (1.0 - phi)
+            else:
+                ff = self._feedforward(reference_next, area)
+                previous = ff if self._previous_feedforward is None else self._previous_feedforward
+                self._previous_feedforward = ff
+                u = desired + (ff - phi * previous) / (1.0 - phi) - ff
+        else:
+            u = desired
+        clamped = np.clip(u, -self._limits, self._limits)
+        if integral_before is not None:
+            # the last increment pushes a saturated command further out: undo it there
+            increment = self._error_integral - integral_before
+            windup = (clamped != u) & (increment * u > 0.0)
+            if np.any(windup):
+                self._error_integral[windup] = integral_before[windup]
+        if phi > 0.0:
+            self._actuator_model = phi * self._actuator_model + (1.0 - phi) * clamped
+        return clamped

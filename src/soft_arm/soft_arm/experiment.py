@@ -12,6 +12,7 @@ its per-segment topics. Two timings (DESIGN.md section 4):
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time as wallclock
@@ -22,9 +23,13 @@ import numpy as np
 
 from arm_interface.config import load_arm
 from arm_interface.description import ArmDescription
+from cosserat_sim.actuators import ActuatorModel, ActuatorSettings
+from cosserat_sim.sensors import SegmentMeasurement, SensorModel, SensorSettings
 from cosserat_sim.simulator import RodSimulator
 from reference_gen.scenarios import DEFAULT_RAMP_TIME, SCENARIOS, SegmentReference, get_scenario
-from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS, ControlGains, SegmentController
+from segment_controller.estimation import EstimatorSettings, SegmentEstimator
+from segment_controller.law import (DEFAULT_GAINS, GAIN_PRESETS, ControlGains, LawOptions,
+                                    SegmentController)
 
 from .metrics import default_settling_time, nrmse, nrmse_by_segment
 from .shape import off_axis_rms, shape_metrics
@@ -52,6 +57,18 @@ class RunSettings:
     initial: str = "rest"  #: one of INITIAL_CONDITIONS
     settling_time: float | None = None  #: s skipped by the scored metrics; None: the default
     ramp_time: float | None = None  #: s of the reference's ramp-in; None: 2 s from rest, else 0
+    # ---- hardware realism (issue 9, DESIGN.md 5b): all off by default ----------------------
+    sensors: SensorSettings | None = None  #: sensor model between plant and controllers
+    actuators: ActuatorSettings | None = None  #: actuator model between commands and plant
+    estimator: EstimatorSettings | None = None  #: each controller's local estimator
+    law_options: LawOptions | None = None  #: the controllers' actuator knowledge (lag, limits)
+    #: the true arm (preset or YAML; None: the controllers' arm) and scale factors on its E, tau
+    #: (its damping time, resolved before E and rho are scaled) and rho. The controllers keep
+    #: the nominal ``arm``.
+    plant_arm: str | None = None
+    plant_youngs_scale: float = 1.0
+    plant_damping_scale: float = 1.0
+    plant_density_scale: float = 1.0
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -67,6 +84,23 @@ class RunSettings:
             raise ValueError(f"settling_time must be >= 0 s, got {self.settling_time}")
         if self.ramp_time is not None and not self.ramp_time >= 0:
             raise ValueError(f"ramp_time must be >= 0 s, got {self.ramp_time}")
+        for name in ("plant_youngs_scale", "plant_damping_scale", "plant_density_scale"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        realism = (self.sensors, self.actuators, self.estimator, self.law_options)
+        if self.timing == "implicit" and any(x is not None for x in realism):
+            raise ValueError("sensors, actuators, estimator and law_options need sampled timing")
+        needs_estimator = self.sensors is not None and (
+            not self.sensors.publish_rates or self.sensors.sensed_nodes_per_segment is not None)
+        if needs_estimator and self.estimator is None:
+            raise ValueError("sensors without rates or with sparse sensing need an estimator")
+
+    @property
+    def mismatched(self) -> bool:
+        """True when the plant's arm differs from the controllers'."""
+        return (self.plant_arm is not None or self.plant_youngs_scale != 1.0
+                or self.plant_damping_scale != 1.0 or self.plant_density_scale != 1.0)
 
     @property
     def resolved_ramp_time(self) -> float:
@@ -208,9 +242,20 @@ class ClosedLoop:
         self.settings = settings
         self.duration = settings.duration if settings.duration is not None else self.scenario.duration
         self.n_steps = int(round(self.duration / self.arm.dt))
-        self.sim = RodSimulator(self.arm)
-        self.controllers = [SegmentController(self.arm.segment(k), settings.gains, settings.timing)
+        self.plant_arm: ArmDescription = self._plant_arm(settings, overrides) \
+            if settings.mismatched else self.arm
+        self.sim = RodSimulator(self.plant_arm)
+        self.controllers = [SegmentController(self.arm.segment(k), settings.gains, settings.timing,
+                                              options=settings.law_options)
                             for k in range(1, self.arm.n_segments + 1)]
+        self.sensors = None if settings.sensors is None else SensorModel(
+            settings.sensors, [c.nodes for c in self.controllers])
+        self.actuators = None if settings.actuators is None else ActuatorModel(
+            settings.actuators, self.arm.dt, self.arm.n_nodes + 1)
+        self.estimators = None if settings.estimator is None else [
+            SegmentEstimator(self.arm.segment(k), settings.estimator)
+            for k in range(1, self.arm.n_segments + 1)]
+        self._last_measurement: list = [None] * self.arm.n_segments
         self.all_nodes = np.arange(0, self.arm.n_nodes + 1)
         n = self.arm.n_nodes
         self.offset = np.zeros((n + 1, 6))
@@ -227,8 +272,27 @@ class ClosedLoop:
             ctl.reset(ref)
         if settings.initial == "reference":
             self._start_on_reference()
+            if self.actuators is not None:
+                # the actuators already hold the arm on the reference
+                held = self.offset - self.strain_gain * self.sim.strains
+                self.actuators.output[:] = held
+                for ctl in self.controllers:
+                    ctl.set_actuator_estimate(held[np.asarray(ctl.nodes)])
         else:
             self._start_at_rest()
+
+    def _plant_arm(self, settings: RunSettings, overrides: dict) -> ArmDescription:
+        """The true arm: plant_arm (or the nominal), shaped by the scenario as the nominal is
+        (shear: uniform), with the same discretization, and E, tau, rho scaled."""
+        base = load_arm(settings.plant_arm or settings.arm, **overrides)
+        base = base.replace(n_nodes=self.arm.n_nodes, dt=self.arm.dt)
+        shaped = get_scenario(settings.scenario, base).arm
+        material = dataclasses.replace(
+            shaped.material, youngs_modulus=shaped.material.youngs_modulus
+            * settings.plant_youngs_scale, density=shaped.material.density
+            * settings.plant_density_scale)
+        return shaped.replace(material=material, damping_time=shaped.resolved_damping_time
+                              * settings.plant_damping_scale)
 
     def _start_at_rest(self) -> None:
         """Initial condition as hardware starts: zero actuation, the arm at rest in its passive
@@ -270,6 +334,8 @@ class ClosedLoop:
         t_next = self.time_of(i + 1)
         strain, rate = self.sim.strains, self.sim.strain_rates
         ref_next = [self.scenario.reference(t_next, np.asarray(c.nodes)) for c in self.controllers]
+        if self.sensors is not None or self.estimators is not None:
+            return self._step_realistic(strain, rate, ref_next)
         implicit = self.settings.timing == "implicit"
         for k, ctl in enumerate(self.controllers, start=1):
             rows = np.asarray(ctl.nodes)
@@ -288,22 +354,65 @@ class ClosedLoop:
         if implicit:
             self.sim.set_actuation(self.offset, self.strain_gain, self.rate_gain)
         else:
+            self._set_sampled_actuation()
+        return self._advance(ref_next)
+
+    def _set_sampled_actuation(self) -> None:
+        if self.actuators is None:
             self.sim.set_actuation(self.offset)
+        else:
+            self.sim.set_actuation(self.actuators.step(self.offset))
+
+    def _advance(self, ref_next):
         report = self.sim.step()
         self._ref_now = ref_next
         self.step_index += 1
         return report
+
+    def _step_realistic(self, strain, rate, ref_next):
+        """Sampled step through the sensor model and each controller's estimator: controller k
+        sees only its own segment's measurement (or a gap), never the plant's state."""
+        t_now = self.time_of(self.step_index)
+        measured = (self.sensors.measure(t_now, strain, rate) if self.sensors is not None else
+                    [_ideal_measurement(t_now, k, c.nodes, strain, rate)
+                     for k, c in enumerate(self.controllers, start=1)])
+        for k, ctl in enumerate(self.controllers, start=1):
+            rows = np.asarray(ctl.nodes)
+            if k == self.settings.fail_segment:
+                self.offset[rows] = 0.0
+                continue
+            m, ref = measured[k - 1], self._ref_now[k - 1]
+            if self.estimators is not None:
+                x, xt = self.estimators[k - 1].update(m, ref.strain, ctl.law_rate(ref))
+            else:
+                # no estimator (full sensing with rates): a gap holds the last sample
+                m = m if m is not None else self._last_measurement[k - 1]
+                if m is None:
+                    continue
+                self._last_measurement[k - 1] = m
+                x, xt = m.strain, m.rate
+            self.offset[rows] = ctl.command(x, xt, ref, ref_next[k - 1],
+                                            integrate=measured[k - 1] is not None)
+        self._set_sampled_actuation()
+        return self._advance(ref_next)
 
     def applied_actuation(self) -> np.ndarray:
         """(N+1, 6) actuation in effect over the last step (implicit: evaluated at the solution)."""
         if self.settings.timing == "implicit":
             return (self.offset - self.strain_gain * self.sim.strains
                     - self.rate_gain * self.sim.strain_rates)
+        if self.actuators is not None:
+            return self.actuators.output.copy()
         return self.offset.copy()
 
     def whole_reference(self, t: float) -> np.ndarray:
         """(N+1, 6) the paper's reference at t (s), nodes 0..N: what the run is scored against."""
         return self.scored_scenario.reference(t, self.all_nodes).strain
+
+
+def _ideal_measurement(t: float, segment: int, nodes, strain, rate) -> SegmentMeasurement:
+    rows = list(nodes)
+    return SegmentMeasurement(t, segment, tuple((j, j) for j in rows), strain[rows], rate[rows])
 
 
 def run(settings: RunSettings, progress: bool = False) -> RunResult:

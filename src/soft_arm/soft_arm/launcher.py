@@ -245,6 +245,9 @@ class Launch:
             env["ROS_DOMAIN_ID"] = str(int(self.s.domain_id))
         env["PYTHONPATH"] = _source_path()
         env["PYTHONUNBUFFERED"] = "1"
+        from arm_interface.ros_params import PARENT_PID_ENV
+
+        env[PARENT_PID_ENV] = str(os.getpid())  # the children stop when the launcher dies
         return env
 
     def _say(self, text: str) -> None:
@@ -466,7 +469,9 @@ class Launch:
                 from soft_arm.report import write_report
 
                 try:
-                    metrics = write_report(bag, out, s.namespace, figures=s.figures)
+                    # a run that stopped with an error is scored up to where it stopped
+                    metrics = write_report(bag, out, s.namespace, figures=s.figures,
+                                           allow_incomplete=sim_code not in (0, None))
                     report_dir = out
                     self._say("NRMSE %: " + ", ".join(
                         f"{c} {v:.2f}" for c, v in metrics.get("nrmse_percent", {}).items()))
@@ -501,7 +506,10 @@ class Launch:
         topics = [wire.state_topic(k, self.s.namespace) for k in range(1, n_segments + 1)]
         if self.s.driver is None:
             topics.append(wire.backbone_topic(self.s.namespace))
-        short = [f"{t}: {counts.get(t, 0)} of {want}" for t in topics if counts.get(t, 0) != want]
+        short = [f"{t}: {counts.get(t, 0)} of {want}" for t in topics if counts.get(t, 0) < want]
+        extra = [f"{t}: {counts[t]}" for t in topics if counts.get(t, 0) > want]
+        if extra:  # not a loss: someone else published there too (see /diagnostics)
+            self._say(f"more than {want} messages on " + "; ".join(extra))
         if short:
             self._say("incomplete bag: " + "; ".join(short))
         else:

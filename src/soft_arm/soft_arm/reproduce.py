@@ -1,7 +1,11 @@
 """`soft-arm reproduce`: every scenario x preset x control mode, one markdown table.
 
 Modes: active_stress implicit, active_stress sampled, distributed_load implicit (paper-literal),
-plus one run with a failed segment. Each run also writes its own metrics.json and figures.
+plus one run with a failed segment. Every mode runs twice: from rest (the default: passive
+equilibrium, reference ramped in, scored after the settling time) and `initial=reference` (the
+paper's start on the t_0 reference, scored over the whole run). Each run also writes its own
+metrics.json and figures; `summary.md` is the README's table (hydrogel, active_stress, sampled,
+default gains).
 """
 from __future__ import annotations
 
@@ -13,7 +17,7 @@ from pathlib import Path
 
 from segment_controller.law import GAIN_PRESETS
 
-from .experiment import RunSettings, run
+from .experiment import INITIAL_CONDITIONS, RunSettings, run
 from .figures import write_figures
 
 #: the paper's reported NRMSE (%), Figs. 2-6 captions
@@ -25,6 +29,9 @@ PAPER_NRMSE = {
 }
 #: issue 3's targets for active_stress on hydrogel and silicone_paper: half the paper's figures
 TARGET_NRMSE = {"bending": 2.5, "torsion": 2.27, "shear": 3.1, "extension": 0.65}
+#: the hardware-true plant issue's shape targets (hydrogel, sampled, default gains, from rest)
+TARGET_TIP_ORIENTATION_DEG = 0.5
+TARGET_BACKBONE_PERCENT_L = 0.5
 SCENARIO_ORDER = ("bending", "torsion", "shear", "extension")
 ARMS = ("hydrogel", "silicone_paper", "silicone_rubber")
 #: (actuation, timing, gain preset)
@@ -46,7 +53,8 @@ def gains_name(s: RunSettings) -> str:
 def _name(s: RunSettings) -> str:
     tail = f"_fail{s.fail_segment}" if s.fail_segment else ""
     amp = f"_amp{s.amplitude_scale:g}" if s.amplitude_scale is not None else ""
-    return f"{s.scenario}-{s.arm}-{s.actuation}-{s.timing}-{gains_name(s)}{amp}{tail}"
+    start = "" if s.initial == "rest" else f"_{s.initial}"
+    return f"{s.scenario}-{s.arm}-{s.actuation}-{s.timing}-{gains_name(s)}{amp}{tail}{start}"
 
 
 def _one(args) -> dict:
@@ -65,10 +73,11 @@ def _one(args) -> dict:
     return {"name": _name(settings), "settings": settings, "metrics": m}
 
 
-def plan(scenarios=SCENARIO_ORDER, arms=ARMS, duration: float | None = None) -> list[RunSettings]:
+def plan(scenarios=SCENARIO_ORDER, arms=ARMS, duration: float | None = None,
+         initials=INITIAL_CONDITIONS) -> list[RunSettings]:
     runs = [RunSettings(scenario=sc, arm=arm, actuation=act, timing=tim, duration=duration,
-                        gains=GAIN_PRESETS[g])
-            for sc in scenarios for arm in arms for act, tim, g in MODES]
+                        gains=GAIN_PRESETS[g], initial=initial)
+            for sc in scenarios for arm in arms for act, tim, g in MODES for initial in initials]
     runs.append(RunSettings(**{**FAILED_SEGMENT_RUN.__dict__, "duration": duration}))
     return runs
 
@@ -80,27 +89,83 @@ def shear_amplitude_sweep(arm: str, duration: float | None) -> list[RunSettings]
             for a in (10, 7, 5, 3, 2, 1.5, 1, 0.5)]
 
 
+def _fmt(x) -> str:
+    return "" if x is None else f"{x:.4g}"
+
+
 def table(results: list[dict]) -> str:
-    lines = ["| scenario | arm | actuation | timing | gains | component | NRMSE % | paper % | "
-             "target % | mean iters |", "|---|---|---|---|---|---|---|---|---|---|"]
+    """Every run: NRMSE after the settling time (the paper's metric; over the whole run for a
+    start on the reference), the whole-run NRMSE, and the shape errors after settling."""
+    lines = ["| scenario | arm | actuation | timing | gains | start | component | NRMSE % | "
+             "whole run % | paper % | target % | tip orientation deg | backbone max % L | "
+             "mean iters |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         s: RunSettings = r["settings"]
         label = s.timing + (f" (segment {s.fail_segment} failed)" if s.fail_segment else "")
         arm = s.arm + (f" (amplitude x{s.amplitude_scale:g})" if s.amplitude_scale else "")
         target = TARGET_NRMSE[s.scenario] if s.actuation == "active_stress" and not s.fail_segment \
             and s.arm in ("hydrogel", "silicone_paper") else None
+        head = f"| {s.scenario} | {arm} | {s.actuation} | {label} | {gains_name(s)} | {s.initial} "
         if "error" in r:
-            lines.append(f"| {s.scenario} | {arm} | {s.actuation} | {label} | {gains_name(s)} "
-                         f"| - | failed: {r['error'].splitlines()[0][:140]} | | | |")
+            lines.append(head + f"| - | failed: {r['error'].splitlines()[0][:140]} | | | | | | | |")
             continue
         m = r["metrics"]
+        shape = m.get("shape", {})
         for comp, paper in PAPER_NRMSE[s.scenario].items():
             val = m["nrmse_percent"].get(comp)
             ok = "" if target is None or val is None else (" ✓" if val <= target else " ✗")
-            lines.append(f"| {s.scenario} | {arm} | {s.actuation} | {label} | {gains_name(s)} "
-                         f"| {comp} | "
-                         f"{val:.4g}{ok} | {paper} | {target if target else ''} | "
+            lines.append(head + f"| {comp} | {_fmt(val)}{ok} | "
+                         f"{_fmt(m['nrmse_percent_whole_run'].get(comp))} | {paper} | "
+                         f"{target if target else ''} | "
+                         f"{_fmt(shape.get('tip_orientation_error_max_deg'))} | "
+                         f"{_fmt(shape.get('backbone_max_error_percent_L'))} | "
                          f"{m['solver']['mean_iterations']:.2f} |")
+    return "\n".join(lines)
+
+
+def summary(results: list[dict], arm: str = "hydrogel") -> str:
+    """The README's table: per scenario, hydrogel, active_stress, sampled, default gains; from
+    rest (after settling) with the shape errors, the paper's figure, and the paper's start."""
+    from segment_controller.law import DEFAULT_GAINS
+
+    def pick(scenario, initial):
+        for r in results:
+            s = r["settings"]
+            if (s.scenario, s.arm, s.actuation, s.timing, gains_name(s), s.initial,
+                    s.fail_segment, s.amplitude_scale) == (scenario, arm, "active_stress",
+                                                           "sampled", DEFAULT_GAINS, initial,
+                                                           None, None):
+                return r.get("metrics")
+        return None
+
+    lines = [f"| scenario | component | paper % | from rest, after settling % | target % | "
+             f"tip orientation deg | backbone max % L | mass drift | start on the reference "
+             f"(paper's start) % | its tip orientation deg | its backbone max % L |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for scenario in SCENARIO_ORDER:
+        rest, ref = pick(scenario, "rest"), pick(scenario, "reference")
+        if rest is None and ref is None:
+            continue
+        for comp, paper in PAPER_NRMSE[scenario].items():
+            cells = [scenario, comp, f"{paper}"]
+            for m, with_target in ((rest, True), (ref, False)):
+                if m is None:
+                    cells += ["-"] * (5 if with_target else 3)
+                    continue
+                val = m["nrmse_percent"].get(comp)
+                shape = m.get("shape", {})
+                tip = shape.get("tip_orientation_error_max_deg")
+                bb = shape.get("backbone_max_error_percent_L")
+                if with_target:
+                    t = TARGET_NRMSE[scenario]
+                    cells += [f"{_fmt(val)}{' ✓' if val is not None and val <= t else ' ✗'}",
+                              f"{t}",
+                              f"{_fmt(tip)}{' ✓' if tip is not None and tip <= TARGET_TIP_ORIENTATION_DEG else ' ✗'}",
+                              f"{_fmt(bb)}{' ✓' if bb is not None and bb <= TARGET_BACKBONE_PERCENT_L else ' ✗'}",
+                              f"{m.get('mass_drift_relative', float('nan')):.1e}"]
+                else:
+                    cells += [_fmt(val), _fmt(tip), _fmt(bb)]
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -126,11 +191,17 @@ def main(argv: list[str] | None = None) -> int:
             results.append(r)
     md = table(results)
     (args.out / "table.md").write_text(md + "\n")
+    (args.out / "summary.md").write_text(summary(results) + "\n")
     (args.out / "results.json").write_text(json.dumps(
         [{"name": r["name"], "error": r.get("error"),
           "nrmse_percent": r.get("metrics", {}).get("nrmse_percent"),
+          "nrmse_percent_whole_run": r.get("metrics", {}).get("nrmse_percent_whole_run"),
+          "shape": r.get("metrics", {}).get("shape"),
+          "off_axis_rms": r.get("metrics", {}).get("off_axis_rms"),
+          "mass_drift_relative": r.get("metrics", {}).get("mass_drift_relative"),
           "per_segment": r.get("metrics", {}).get("nrmse_percent_per_segment"),
           "solver": r.get("metrics", {}).get("solver")} for r in results], indent=2))
     print(md)
-    print(f"wrote {args.out}/table.md")
+    print(summary(results))
+    print(f"wrote {args.out}/table.md, summary.md, results.json")
     return 0

@@ -52,6 +52,9 @@ from arm_interface.ros_wire import qos_profile
 from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
 from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
 
+#: a state stamp more than this many sample periods after the last is not the driver's next sample
+MAX_GAP = 20
+
 #: Subscriber history depth: large, so a burst is not overwritten before the callback runs.
 RECORD_DEPTH = 1000
 
@@ -80,6 +83,7 @@ class RecorderNode(Node):
         self.latest_ns = {k: -1 for k in range(1, n_segments + 1)}  #: newest state stamp
         self.samples = {k: 0 for k in self.latest_ns}
         self.lost = {k: 0 for k in self.latest_ns}
+        self.out_of_sequence = {k: 0 for k in self.latest_ns}
         self.dt_ns = 0  #: sample period, from the first two stamps of a state topic
         self.acked_ns = -1
         self.write_error: str | None = None
@@ -159,13 +163,17 @@ class RecorderNode(Node):
         sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
         stamp = sec * 1_000_000_000 + nanosec
         last = self.latest_ns[k]
-        if last >= 0 and stamp > last:
+        self.samples[k] += 1
+        if last >= 0:
+            if stamp <= last or (self.dt_ns > 0 and stamp - last > MAX_GAP * self.dt_ns):
+                # a repeat, or far off the sequence (not the driver's next sample: a stranger's)
+                self.out_of_sequence[k] += 1
+                return
             if self.dt_ns <= 0:
                 self.dt_ns = stamp - last
             else:
                 self.lost[k] += max(0, round((stamp - last) / self.dt_ns) - 1)
-        self.samples[k] += 1
-        self.latest_ns[k] = max(last, stamp)
+        self.latest_ns[k] = stamp
         ack = min(self.latest_ns.values())
         if ack > self.acked_ns:
             self.acked_ns = ack
@@ -179,6 +187,7 @@ class RecorderNode(Node):
                    ) + (" (final)" if final else "")
         values = {"lost_samples": lost, "state_samples": sum(self.samples.values()),
                   "messages": self.bag.message_count, "acknowledged_time_s": self.acked_ns / 1e9,
+                  "out_of_sequence_samples": sum(self.out_of_sequence.values()),
                   **{f"lost_samples_segment_{k}": v for k, v in self.lost.items()}}
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -287,6 +296,9 @@ def spin_until_signal(node: "RecorderNode", stop: StopSignal, drain_s: float = 1
 
 
 def main(args: list[str] | None = None) -> None:
+    from arm_interface.ros_params import die_with_parent
+
+    die_with_parent()
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal(hard_exit_s=10.0)
     try:

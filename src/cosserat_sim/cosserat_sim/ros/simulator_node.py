@@ -707,6 +707,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from arm_interface.ros_params import StopSignal
 
+    from arm_interface.ros_params import die_with_parent
+
+    die_with_parent()
     rclpy.init(args=sys.argv if argv is None else argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal()

@@ -1,0 +1,147 @@
+"""Local state estimation of one segment: its own measurements in, its nodes' strains and rates
+out (no ROS; nothing from any other segment).
+
+The estimator works on the *tracking error* e = xbar - x at the segment's nodes, not on the
+strain itself: the controller knows its own reference xbar (published ahead), so the part of the
+strain that the reference explains needs no filtering and suffers no filter lag; only the error,
+which is small and slow when the law tracks, is filtered. Per sample t_i:
+
+1. *Sparse sensing*: a channel measures the mean strain over a span of the segment's nodes
+   (cosserat_sim.sensors). Its error is z_c = mean over the span of xbar - y_c; the error at the
+   nodes is interpolated linearly in s between the spans' centroids (extrapolated linearly
+   beyond the outer ones; one channel: the same error at every node). The reference supplies
+   the shape within the segment; only the error is interpolated, never across a segment boundary.
+2. *Noise filter*: per node and component a fading-memory (critically damped) alpha-beta filter
+   over (e, e_t) with the known dt: theta = exp(-dt / T_f), alpha = 1 - theta^2,
+   beta = (1 - theta)^2 (the steady-state Kalman filter of a constant-rate model; T_f = 0: no
+   filtering, e_t a backward difference).
+3. *Dropped sample* (``None``): predict only, e += dt e_t.
+4. *Rates*: the filter's e_t gives x_t = xbar_t - e_t whether or not the driver sends rates
+   (``use_measured_rates`` takes the driver's rates instead when they come).
+
+Returns x = xbar - e (n, 6) and x_t = xbar_t - e_t (n, 6) for the law.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from arm_interface.description import SegmentDescription
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Defaults meet the robustness targets (docs/robustness.md)."""
+
+    #: memory T_f (s) of the fading-memory alpha-beta filter on the tracking error (0: none)
+    filter_time_constant: float = 0.5
+    #: use the driver's strain rates when it sends them (else the filter's own rate)
+    use_measured_rates: bool = False
+
+    def __post_init__(self) -> None:
+        tf = float(self.filter_time_constant)
+        if not (math.isfinite(tf) and tf >= 0.0):
+            raise ValueError(f"EstimatorSettings.filter_time_constant must be finite and >= 0 s, "
+                             f"got {tf}")
+        object.__setattr__(self, "filter_time_constant", tf)
+
+    def gains(self, dt: float) -> tuple[float, float]:
+        """(alpha, beta) of the filter at step dt (s)."""
+        if self.filter_time_constant == 0.0:
+            return 1.0, 1.0
+        theta = math.exp(-dt / self.filter_time_constant)
+        return 1.0 - theta**2, (1.0 - theta) ** 2
+
+
+def reconstruction_matrix(arc_length, spans_local) -> tuple[np.ndarray, np.ndarray]:
+    """(A (k, n), W (n, k)) for spans given as (first, last) local row indices: A averages node
+    rows over each span, W interpolates span values to the nodes linearly in s between span
+    centroids (linear extrapolation beyond; constant for one span)."""
+    s = np.asarray(arc_length, dtype=float)
+    n, k = s.size, len(spans_local)
+    a = np.zeros((k, n))
+    for c, (first, last) in enumerate(spans_local):
+        a[c, first:last + 1] = 1.0 / (last - first + 1)
+    if k == 1:
+        return a, np.ones((n, 1))
+    centroid = a @ s
+    w = np.zeros((n, k))
+    for j, sj in enumerate(s):
+        i = int(np.clip(np.searchsorted(centroid, sj) - 1, 0, k - 2))
+        f = (sj - centroid[i]) / (centroid[i + 1] - centroid[i])
+        w[j, i], w[j, i + 1] = 1.0 - f, f
+    return a, w
+
+
+class SegmentEstimator:
+    """Estimator of one segment, from its own SegmentDescription (module docstring)."""
+
+    def __init__(self, segment: SegmentDescription, settings: EstimatorSettings | None = None):
+        self._segment = segment
+        self.settings = settings or EstimatorSettings()
+        self._alpha, self._beta = self.settings.gains(segment.dt)
+        self._dt = segment.dt
+        n = len(segment.nodes)
+        self._index = {j: i for i, j in enumerate(segment.nodes)}
+        self._spans: tuple | None = None
+        self._avg = self._interp = None
+        self._e = np.zeros((n, 6))
+        self._e_t = np.zeros((n, 6))
+        self._started = False
+        self.predicted_only = 0  #: samples bridged by prediction (dropped)
+
+    @property
+    def error(self) -> np.ndarray:
+        """(n, 6) estimated tracking error xbar - x."""
+        return self._e.copy()
+
+    def reset(self) -> None:
+        self._e[:] = 0.0
+        self._e_t[:] = 0.0
+        self._started = False
+
+    def _matrices(self, spans) -> tuple[np.ndarray, np.ndarray]:
+        spans = tuple((int(a), int(b)) for a, b in spans)
+        if spans != self._spans:
+            local = []
+            for first, last in spans:
+                if first not in self._index or last not in self._index or last < first:
+                    raise ValueError(
+                        f"segment {self._segment.segment}: measurement span {first}-{last} is "
+                        f"not within its own nodes {self._segment.nodes[0]}.."
+                        f"{self._segment.nodes[-1]}")
+                local.append((self._index[first], self._index[last]))
+            self._avg, self._interp = reconstruction_matrix(self._segment.arc_length, local)
+            self._spans = spans
+        return self._avg, self._interp
+
+    def update(self, measurement, reference_strain, reference_rate
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """One sample: measurement (a SegmentMeasurement of this segment, or None when dropped),
+        the reference strain and the law's reference rate at its time (n, 6). Returns the
+        estimated strain and strain rate (n, 6)."""
+        xbar = np.asarray(reference_strain, dtype=float)
+        xbar_t = np.asarray(reference_rate, dtype=float)
+        if measurement is not None and measurement.segment != self._segment.segment:
+            raise ValueError(f"segment {self._segment.segment} was handed segment "
+                             f"{measurement.segment}'s measurement")
+        if measurement is None:
+            self._e = self._e + self._dt * self._e_t
+            self.predicted_only += 1
+            return xbar - self._e, xbar_t - self._e_t
+        avg, interp = self._matrices(measurement.spans)
+        z = interp @ (avg @ xbar - np.asarray(measurement.strain, dtype=float))
+        if not self._started:
+            self._e, self._e_t = z, np.zeros_like(z)
+            self._started = True
+        else:
+            predicted = self._e + self._dt * self._e_t
+            residual = z - predicted
+            self._e = predicted + self._alpha * residual
+            self._e_t = self._e_t + (self._beta / self._dt) * residual
+        rate = xbar_t - self._e_t
+        if self.settings.use_measured_rates and measurement.rate is not None:
+            rate = xbar_t - interp @ (avg @ xbar_t - np.asarray(measurement.rate, dtype=float))
+        return xbar - self._e, rate

@@ -1,0 +1,363 @@
+"""Nothing lost, nothing hangs, nobody else steers (issue 10), through `soft-arm launch` over
+real DDS between real processes:
+
+- the recorder stopped (SIGSTOP) for 1 s mid-run: lockstep waits for it and the bag still holds
+  every state sample of every segment (the recorder's acknowledgements are the back-pressure);
+- the recorder killed mid-run: the run stops with a clear error and a non-zero exit;
+- the launcher killed (SIGKILL): every node of the run exits by itself;
+- the simulator killed: every other node exits by itself (graph watch of the driver);
+- Ctrl-C: a clean stop, exit 0, the bag closed;
+- the reference node killed with a short horizon: every segment fails, and lockstep steps on at
+  full speed with zero actuation instead of one step per command timeout;
+- a rogue process answering segment 2's states with well-formed commands, and sending segment
+  3's controller states stamped far in the future: no strain changes by more than 1e-9.
+
+Bounds on wall time are generous (a busy 2-core machine); the measured figures are printed.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("rosbags")
+
+PYTHON = sys.executable
+REPO = Path(__file__).resolve().parents[1]
+N_NODES = 40  # 8 segments of 5 nodes, dt = 0.1 s
+_STEP = re.compile(r"step (\d+)/(\d+)")
+
+
+def _env(domain_id: int) -> dict[str, str]:
+    paths = [str(REPO / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller",
+                                            "reference_gen", "soft_arm")]
+    old = os.environ.get("PYTHONPATH", "")
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                PYTHONPATH=os.pathsep.join(paths + ([old] if old else [])), PYTHONUNBUFFERED="1")
+
+
+def _processes(domain_id: int, module: str = "") -> list[int]:
+    """PIDs of this run's node processes (by their environment and command line)."""
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if f"ROS_DOMAIN_ID={domain_id}".encode() not in environ:
+            continue
+        if b".ros." in cmd and module.encode() in cmd and b"soft_arm.launcher" not in cmd:
+            found.append(int(pid))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def _wait_gone(domain_id: int, timeout: float, pids: list[int] | None = None) -> float | None:
+    """Seconds until every process of ``pids`` (default: the run's, found now) has exited."""
+    pids = _processes(domain_id) if pids is None else pids
+    start = time.monotonic()
+    while time.monotonic() - start < timeout:
+        if not any(_alive(p) for p in pids):
+            return time.monotonic() - start
+        time.sleep(0.05)
+    return None
+
+
+class Launch:
+    """`soft-arm launch` as a subprocess whose progress lines are followed."""
+
+    def __init__(self, domain_id: int, out: Path, *args: str):
+        self.domain_id = domain_id
+        self.out = out
+        self.lines: list[str] = []
+        self.step = 0
+        self.proc = subprocess.Popen(
+            [PYTHON, "-m", "soft_arm.launcher", "bending", "--N", str(N_NODES), "--out", str(out),
+             "--domain-id", str(domain_id), "--no-figures", *args],
+            env=_env(domain_id), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        import threading
+
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line)
+            m = _STEP.search(line)
+            if m:
+                self.step = int(m.group(1))
+
+    def wait_step(self, step: int, timeout: float = 120.0) -> None:
+        end = time.monotonic() + timeout
+        while self.step < step:
+            if self.proc.poll() is not None or time.monotonic() > end:
+                raise AssertionError(f"no step {step} (at {self.step}): " + self.text()[-3000:])
+            time.sleep(0.02)
+
+    def wait(self, timeout: float) -> int:
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            raise AssertionError("launcher still running: " + self.text()[-3000:])
+        time.sleep(0.2)  # the pump thread takes the last lines
+        return code
+
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def cleanup(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        for pid in _processes(self.domain_id):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def _states(bag: Path) -> dict[int, dict[int, np.ndarray]]:
+    """{segment: {stamp ns: (n, 6) strains}}, read with rosbags (independent of ROS)."""
+    from rosbags.highlevel import AnyReader
+
+    from arm_interface import wire
+
+    out: dict[int, dict[int, np.ndarray]] = {}
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            parsed = wire.parse_segment_topic(conn.topic)
+            if parsed is not None and parsed[2] == "state":
+                msg = reader.deserialize(raw, conn.msgtype)
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                out.setdefault(parsed[1], {})[stamp] = np.asarray(msg.position).reshape(-1, 6)
+    return out
+
+
+def _simulator_status(bag: Path) -> list[dict]:
+    from rosbags.highlevel import AnyReader
+
+    out = []
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            if conn.topic == "/diagnostics":
+                msg = reader.deserialize(raw, conn.msgtype)
+                for st in msg.status:
+                    if st.name.startswith("soft_arm/simulator"):
+                        d = {kv.key: kv.value for kv in st.values}
+                        d.update(name=st.name, message=st.message, level=int(st.level))
+                        out.append(d)
+    return out
+
+
+def _grid(n_steps: int) -> list[int]:
+    from arm_interface import wire
+
+    return [wire.seconds_to_nanoseconds(i * 0.1) for i in range(n_steps + 1)]
+
+
+def test_recorder_stalled_for_1s_loses_nothing(tmp_path, ros_domain_id):
+    duration, n_steps = 40.0, 400
+    run = Launch(ros_domain_id, tmp_path / "run", "--duration", str(duration))
+    try:
+        run.wait_step(30)
+        (recorder,) = _processes(ros_domain_id, "recorder_node")
+        os.kill(recorder, signal.SIGSTOP)
+        stopped_at = run.step
+        time.sleep(1.0)
+        os.kill(recorder, signal.SIGCONT)
+        code = run.wait(timeout=300)
+    finally:
+        run.cleanup()
+    assert code == 0, run.text()[-3000:]
+    assert stopped_at < n_steps, "the run ended before the stall"
+    states = _states(tmp_path / "run" / "bag")
+    for k in range(1, 9):
+        assert sorted(states[k]) == _grid(n_steps), (k, len(states[k]))
+    final = [d for d in _simulator_status(tmp_path / "run" / "bag")
+             if d["name"] == "soft_arm/simulator"][-1]
+    assert int(final["recorder_stalls"]) >= 1, final  # lockstep did wait for the recorder
+    assert "bag complete" in run.text()
+
+
+def test_killed_recorder_stops_the_run(tmp_path, ros_domain_id):
+    run = Launch(ros_domain_id, tmp_path / "run", "--duration", "60")
+    try:
+        run.wait_step(30)
+        (recorder,) = _processes(ros_domain_id, "recorder_node")
+        os.kill(recorder, signal.SIGKILL)
+        killed_at = run.step
+        code = run.wait(timeout=120)
+    finally:
+        run.cleanup()
+    assert code != 0, run.text()[-3000:]
+    log = (tmp_path / "run" / "logs" / "simulator.log").read_text()
+    assert "the recorder (a required node) is gone" in log, log[-2000:]
+    m = re.search(r"stopped_at|progress (\d+)/600", log)
+    assert m
+    done = max(int(x) for x in re.findall(r"progress (\d+)/600", log))
+    print(f"recorder killed at step {killed_at}; the simulator stopped at step {done}")
+    assert done < 600
+
+
+def test_launcher_killed_leaves_no_node(tmp_path, ros_domain_id):
+    run = Launch(ros_domain_id, tmp_path / "run", "--duration", "120")
+    try:
+        run.wait_step(30)
+        pids = _processes(ros_domain_id)
+        assert len(pids) == 11
+        os.kill(run.proc.pid, signal.SIGKILL)
+        gone_after = _wait_gone(ros_domain_id, timeout=30.0, pids=pids)
+    finally:
+        run.cleanup()
+    print(f"every node gone {gone_after} s after the launcher's SIGKILL")
+    assert gone_after is not None, _processes(ros_domain_id)
+    # the bag was closed (SIGTERM from the kernel: a clean stop), so it is readable
+    assert (tmp_path / "run" / "bag" / "metadata.yaml").exists()
+    assert _states(tmp_path / "run" / "bag")[1]
+
+
+def test_killed_simulator_every_node_exits_by_itself(tmp_path, ros_domain_id):
+    """Without a launcher: the nodes themselves watch the driver on the graph."""
+    from soft_arm.launcher import LaunchSettings, node_commands
+
+    settings = LaunchSettings(scenario="bending", n_nodes=N_NODES, duration=120.0,
+                              simulator_params={"progress_period_s": 0.05})
+    commands = node_commands(settings, 8, tmp_path / "bag")
+    env = _env(ros_domain_id)
+    procs = {}
+    for name, argv in commands:
+        out = subprocess.PIPE if name == "simulator" else subprocess.DEVNULL
+        procs[name] = subprocess.Popen(argv, env=env, stdout=out, stderr=subprocess.STDOUT,
+                                       text=True, start_new_session=True)
+    try:
+        sim = procs["simulator"]
+        for line in sim.stdout:
+            if line.startswith("progress ") and int(line.split()[1].split("/")[0]) >= 30:
+                break
+        os.kill(sim.pid, signal.SIGKILL)
+        sim.wait(timeout=10)
+        t0 = time.monotonic()
+        left = {}
+        for name, p in procs.items():
+            try:
+                p.wait(timeout=max(0.1, 30.0 - (time.monotonic() - t0)))
+            except subprocess.TimeoutExpired:
+                left[name] = p
+        gone_after = time.monotonic() - t0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    print(f"every node gone {gone_after:.2f} s after the simulator's SIGKILL")
+    assert not left, sorted(left)
+    assert all(p.returncode == 0 for n, p in procs.items() if n != "simulator"), \
+        {n: p.returncode for n, p in procs.items()}
+
+
+def test_ctrl_c_is_a_clean_stop(tmp_path, ros_domain_id):
+    run = Launch(ros_domain_id, tmp_path / "run", "--duration", "120")
+    try:
+        run.wait_step(30)
+        pids = _processes(ros_domain_id)
+        run.proc.send_signal(signal.SIGINT)
+        code = run.wait(timeout=60)
+    finally:
+        run.cleanup()
+    text = run.text()
+    assert code == 0, text[-3000:]
+    assert "exit code 130" not in text and "Traceback" not in text, text[-3000:]
+    assert "stopped by SIGINT" in (tmp_path / "run" / "logs" / "simulator.log").read_text()
+    assert _states(tmp_path / "run" / "bag")[1]  # closed: an independent reader opens it
+    assert _wait_gone(ros_domain_id, timeout=10.0, pids=pids) is not None
+
+
+def test_lost_reference_fails_segments_and_steps_on_at_full_speed(tmp_path, ros_domain_id):
+    duration, n_steps = 60.0, 600  # one step per command timeout would take 300 s
+    run = Launch(ros_domain_id, tmp_path / "run", "--duration", str(duration),
+                 "--reference-horizon", "1.0", "--command-timeout", "0.5")
+    try:
+        run.wait_step(20)
+        (reference,) = _processes(ros_domain_id, "reference_node")
+        os.kill(reference, signal.SIGKILL)
+        code = run.wait(timeout=200)
+    finally:
+        run.cleanup()
+    assert code == 4, run.text()[-3000:]  # the run finished; a node (the reference) failed
+    assert "reference exited" in run.text()
+    bag = tmp_path / "run" / "bag"
+    states = _states(bag)
+    assert all(sorted(states[k]) == _grid(n_steps) for k in range(1, 9))
+    final = [d for d in _simulator_status(bag) if d["name"] == "soft_arm/simulator"][-1]
+    assert final["message"].startswith("finished"), final["message"]
+    assert final["all_segments_failed"] == "true"
+    assert int(final["command_timeouts"]) == 8  # one bounded wait each, then no crawl
+    log = "".join((tmp_path / "run" / "logs" / f"segment_controller_{k}.log").read_text()
+                  for k in range(1, 9))
+    assert "no reference for t" in log
+
+
+# ---- a rogue process on the domain --------------------------------------------------------
+ROGUE_DURATION_S = 4.0
+
+
+def test_rogue_publisher_changes_no_strain(tmp_path, ros_domain_id):
+    from soft_arm.experiment import ClosedLoop, RunSettings
+
+    rogue = subprocess.Popen([PYTHON, str(REPO / "tests" / "test_faults.py"), "--rogue",
+                              "2:good,3:future_state"], env=_env(ros_domain_id),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                             start_new_session=True)
+    try:
+        time.sleep(1.0)
+        run = Launch(ros_domain_id, tmp_path / "run", "--duration", str(ROGUE_DURATION_S))
+        try:
+            code = run.wait(timeout=200)
+        finally:
+            run.cleanup()
+    finally:
+        rogue.send_signal(signal.SIGINT)
+        try:
+            rogue.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            rogue.kill()
+    assert code == 0, run.text()[-3000:]
+    loop = ClosedLoop(RunSettings(scenario="bending", n_nodes=N_NODES, duration=ROGUE_DURATION_S,
+                                  initial="rest"))
+    strain = [loop.sim.strains.copy()]
+    for _ in range(loop.n_steps):
+        loop.step()
+        strain.append(loop.sim.strains.copy())
+    states = _states(tmp_path / "run" / "bag")
+    worst = 0.0
+    for i, stamp in enumerate(_grid(loop.n_steps)):
+        for k in range(1, 9):
+            worst = max(worst, float(np.abs(states[k][stamp]
+                                            - strain[i][loop.arm.segment_nodes(k)]).max()))
+    print(f"max |run with a rogue - clean run| = {worst:.3e}")
+    assert worst <= 1e-9
+    status = _simulator_status(tmp_path / "run" / "bag")
+    seg2 = [d for d in status if d["name"] == "soft_arm/simulator/segment_2"][-1]
+    assert int(seg2["foreign_publishers"]) >= 1, seg2
+    assert int(seg2["rejected_auth"]) >= 10, seg2
+    seg3 = [d for d in status if d["name"] == "soft_arm/simulator/segment_3"][-1]
+    assert seg3["failed"] == "false" and int(seg3["command_timeouts"]) == 0, seg3
