@@ -358,3 +358,64 @@ def test_bad_inputs_raise():
         ctl.command(random_state(10, 4)[0], xt, r0, {"t": 0.1})
     with pytest.raises(RuntimeError, match="implicit"):
         SegmentController(seg, ControlGains(), "implicit").command(x, xt, r0, r1)
+
+
+# ---- issue 9: anti-windup and lag-aware feedforward (LawOptions) -------------------------------
+def _scenario_commands(options, steps=30, strain_of=None, integrate=lambda i: True):
+    from segment_controller.law import LawOptions  # noqa: F401 (the options' module)
+
+    arm = hydrogel()
+    scenario = get_scenario("bending", arm)
+    seg = arm.segment(5)
+    ctl = SegmentController(seg, ControlGains(i1=1.0, i2=1.0), "sampled", options=options)
+    nodes = np.asarray(seg.nodes)
+    out = []
+    for i in range(steps):
+        now, nxt = scenario.reference(i * arm.dt, nodes), scenario.reference((i + 1) * arm.dt,
+                                                                             nodes)
+        x = now.strain - 0.05 if strain_of is None else strain_of(i, now)
+        out.append(ctl.command(x, np.zeros_like(x), now, nxt, integrate=integrate(i)))
+    return ctl, np.array(out)
+
+
+def test_lag_inversion_makes_the_lagged_actuator_deliver_the_law():
+    from cosserat_sim.actuators import ActuatorModel, ActuatorSettings
+    from segment_controller.law import LawOptions
+
+    _, plain = _scenario_commands(LawOptions())
+    _, inverted = _scenario_commands(LawOptions(actuator_lag=1.5))
+    actuator = ActuatorModel(ActuatorSettings(lag=1.5), 0.1, plain.shape[1])
+    delivered = np.array([actuator.step(u) for u in inverted])
+    np.testing.assert_allclose(delivered, plain, rtol=1e-9, atol=1e-15)
+    assert np.max(np.abs(inverted - plain)) > 1.0 * np.max(np.abs(plain))  # it does lead
+
+
+def test_feedforward_only_lag_inversion_inverts_the_feedforward():
+    from segment_controller.law import LawOptions
+
+    _, plain = _scenario_commands(LawOptions())
+    _, ff = _scenario_commands(LawOptions(actuator_lag=1.0, lag_inversion="feedforward"))
+    assert not np.allclose(ff[1:], plain[1:]) and np.all(np.isfinite(ff))
+
+
+def test_saturated_commands_are_clamped_and_do_not_wind_the_integral_up():
+    from segment_controller.law import LawOptions
+
+    free, cmd_free = _scenario_commands(LawOptions())
+    limited, cmd = _scenario_commands(LawOptions(max_force=1e-4, max_moment=1e-9))
+    assert np.all(np.abs(cmd[..., :3]) <= 1e-4) and np.all(np.abs(cmd[..., 3:]) <= 1e-9)
+    assert np.any(np.abs(cmd_free[..., 3:]) > 1e-9)
+    # the error (0.05) pushes every command up: where it stays at +limit, nothing integrates
+    pinned = np.all(cmd >= np.repeat([1e-4, 1e-9], 3) * (1 - 1e-12), axis=0)
+    assert np.any(pinned) and np.all(free.error_integral[pinned] > 0)
+    np.testing.assert_array_equal(limited.error_integral[pinned], 0.0)
+    never = np.all(np.abs(cmd) < np.repeat([1e-4, 1e-9], 3) * (1 - 1e-12), axis=0)
+    np.testing.assert_array_equal(limited.error_integral[never], free.error_integral[never])
+
+
+def test_integrate_false_freezes_the_integral():
+    from segment_controller.law import LawOptions
+
+    ctl, _ = _scenario_commands(LawOptions(), steps=10, integrate=lambda i: i < 4)
+    ref, _ = _scenario_commands(LawOptions(), steps=4)
+    np.testing.assert_array_equal(ctl.error_integral, ref.error_integral)

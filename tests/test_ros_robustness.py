@@ -270,6 +270,8 @@ def test_killed_simulator_every_node_exits_by_itself(tmp_path, ros_domain_id):
                 p.kill()
     print(f"every node gone {gone_after:.2f} s after the simulator's SIGKILL")
     assert not left, sorted(left)
+    # the target is 5 s (liveliness lease 1 s; measured 1.8 s); doubled for a busy machine
+    assert gone_after < 10.0
     assert all(p.returncode == 0 for n, p in procs.items() if n != "simulator"), \
         {n: p.returncode for n, p in procs.items()}
 

@@ -234,19 +234,70 @@ def spin_until(executor, future=None, timeout_s: float | None = None, slice_s: f
     return target.done()
 
 
-class DriverWatch:
-    """Graph watch of a peer node: is some publisher still on ``topic``? A node calls
-    ``check()`` every ``period_s`` (from spin_until's ``between``): once the topic has had a
-    publisher and then has none for ``grace_s``, ``lost`` is set (the driver is gone)."""
+#: topic (under the namespace) whose publisher's DDS liveliness says the driver is alive
+#: (std_msgs/Empty, nothing is ever published: AUTOMATIC liveliness, lease DRIVER_LEASE_S)
+DRIVER_ALIVE_SUFFIX = "/driver/alive"
+DRIVER_LEASE_S = 1.0
 
-    def __init__(self, node, topic: str, grace_s: float = 1.0, period_s: float = 0.5):
+
+def driver_alive_qos(lease_s: float = DRIVER_LEASE_S):
+    """QoS of DRIVER_ALIVE_SUFFIX (driver and watchers alike): the writer's liveliness lapses
+    ``lease_s`` after its process dies, SIGKILL included (the graph takes ~20 s, Fast DDS's
+    participant lease)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      liveliness=LivelinessPolicy.AUTOMATIC,
+                      liveliness_lease_duration=Duration(seconds=lease_s))
+
+
+def advertise_driver(node, namespace: str):
+    """The driver's side of DriverWatch: a publisher on DRIVER_ALIVE_SUFFIX (keep it)."""
+    from std_msgs.msg import Empty
+
+    from arm_interface import wire
+
+    return node.create_publisher(Empty, wire.normalize_namespace(namespace) + DRIVER_ALIVE_SUFFIX,
+                                 driver_alive_qos())
+
+
+class DriverWatch:
+    """Is the driver still there? Two signs, either suffices once the driver was seen:
+
+    - liveliness: the driver's DRIVER_ALIVE_SUFFIX writer lapses within DRIVER_LEASE_S of its
+      death (an event callback; measured 0.2 s after SIGKILL with a 0.5 s lease);
+    - the graph (a driver that does not advertise liveliness): no publisher left on ``topic``
+      for ``grace_s`` (quick after a clean exit; ~20 s after a crash).
+
+    Call ``check()`` periodically (spin_until's ``between``); ``lost`` says the driver is gone.
+    """
+
+    def __init__(self, node, topic: str, namespace: str = "/arm", grace_s: float = 1.0,
+                 period_s: float = 0.5):
         import time
+
+        from rclpy.event_handler import SubscriptionEventCallbacks
+        from std_msgs.msg import Empty
+
+        from arm_interface import wire
 
         self.node, self.topic, self.grace_s, self.period_s = node, topic, grace_s, period_s
         self.seen = False
+        self.alive_seen = False
         self.absent_since: float | None = None
         self.lost = False
         self._next = time.monotonic()
+        self._alive_sub = node.create_subscription(
+            Empty, wire.normalize_namespace(namespace) + DRIVER_ALIVE_SUFFIX, lambda _m: None,
+            driver_alive_qos(), event_callbacks=SubscriptionEventCallbacks(
+                liveliness=self._on_liveliness))
+
+    def _on_liveliness(self, info) -> None:
+        if info.alive_count > 0:
+            self.alive_seen = True
+        elif self.alive_seen:
+            self.lost = True
 
     def check(self) -> bool:
         """True once the driver is lost (after it was seen)."""
@@ -269,9 +320,10 @@ class DriverWatch:
 class StopSignal:
     """SIGINT/SIGTERM as a clean stop. Install before spinning (with rclpy's own handlers off:
     ``rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)``): the first signal sets
-    ``requested`` (the node finishes its work and exits 0); a second one, or ``hard_exit_s``
-    after the first, ends the process at once with ``os._exit`` (a node must never outlive its
-    launcher's stop: seen twice in 31 launches before this). ``done()`` is spin_until's
+    ``requested`` (the node finishes its work and exits 0); ``hard_exit_s`` after the first,
+    a timer ends the process with ``os._exit`` whatever it is doing (a node must never outlive
+    its launcher's stop: seen twice in 31 launches before this). Later signals are ignored: the
+    parent-death signal (die_with_parent) was seen to arrive twice. ``done()`` is spin_until's
     ``future``-like check."""
 
     def __init__(self, hard_exit_s: float = 5.0, code: int = 0):
@@ -290,7 +342,7 @@ class StopSignal:
         import threading
 
         if self.requested:
-            os._exit(self.code)
+            return  # (a kernel parent-death signal can come twice; the timer bounds the stop)
         self.requested = True
         self.signal_name = signal.Signals(signum).name
         timer = threading.Timer(self.hard_exit_s, os._exit, (self.code,))

@@ -11,6 +11,8 @@ which is small and slow when the law tracks, is filtered. Per sample t_i:
    nodes is interpolated linearly in s between the spans' centroids (extrapolated linearly
    beyond the outer ones; one channel: the same error at every node). The reference supplies
    the shape within the segment; only the error is interpolated, never across a segment boundary.
+   The node errors are then projected onto a line in s within the segment (``spatial_terms``):
+   the sensors' noise is independent per node, the error field is smooth.
 2. *Noise filter*: per node and component a fading-memory (critically damped) alpha-beta filter
    over (e, e_t) with the known dt: theta = exp(-dt / T_f), alpha = 1 - theta^2,
    beta = (1 - theta)^2 (the steady-state Kalman filter of a constant-rate model; T_f = 0: no
@@ -35,24 +37,37 @@ from arm_interface.description import SegmentDescription
 class EstimatorSettings:
     """Defaults meet the robustness targets (docs/robustness.md)."""
 
-    #: memory T_f (s) of the fading-memory alpha-beta filter on the tracking error (0: none)
-    filter_time_constant: float = 0.5
+    #: memory T_f (s) of the fading-memory alpha-beta filter on the tracking error of the
+    #: shear/extension strains v (0: none)
+    filter_time_constant: float = 0.2
+    #: the same for the bending/torsion strains u
+    curvature_filter_time_constant: float = 0.5
+    #: project the error at the nodes onto a polynomial in s of this many terms within the
+    #: segment (2: a line; 0: off): sensor noise is independent per node, the error is smooth
+    spatial_terms: int = 2
     #: use the driver's strain rates when it sends them (else the filter's own rate)
     use_measured_rates: bool = False
 
     def __post_init__(self) -> None:
-        tf = float(self.filter_time_constant)
-        if not (math.isfinite(tf) and tf >= 0.0):
-            raise ValueError(f"EstimatorSettings.filter_time_constant must be finite and >= 0 s, "
-                             f"got {tf}")
-        object.__setattr__(self, "filter_time_constant", tf)
+        for name in ("filter_time_constant", "curvature_filter_time_constant"):
+            tf = float(getattr(self, name))
+            if not (math.isfinite(tf) and tf >= 0.0):
+                raise ValueError(f"EstimatorSettings.{name} must be finite and >= 0 s, got {tf}")
+            object.__setattr__(self, name, tf)
+        if isinstance(self.spatial_terms, bool) or int(self.spatial_terms) != self.spatial_terms \
+                or self.spatial_terms < 0:
+            raise ValueError(f"EstimatorSettings.spatial_terms must be an integer >= 0, got "
+                             f"{self.spatial_terms!r}")
 
-    def gains(self, dt: float) -> tuple[float, float]:
-        """(alpha, beta) of the filter at step dt (s)."""
-        if self.filter_time_constant == 0.0:
-            return 1.0, 1.0
-        theta = math.exp(-dt / self.filter_time_constant)
-        return 1.0 - theta**2, (1.0 - theta) ** 2
+    def gains(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(alpha (6,), beta (6,)) of the filter per component at step dt (s)."""
+        alpha, beta = np.ones(6), np.ones(6)
+        for cols, tf in ((slice(0, 3), self.filter_time_constant),
+                         (slice(3, 6), self.curvature_filter_time_constant)):
+            if tf > 0.0:
+                theta = math.exp(-dt / tf)
+                alpha[cols], beta[cols] = 1.0 - theta**2, (1.0 - theta) ** 2
+        return alpha, beta
 
 
 def reconstruction_matrix(arc_length, spans_local) -> tuple[np.ndarray, np.ndarray]:
@@ -114,6 +129,11 @@ class SegmentEstimator:
                         f"{self._segment.nodes[-1]}")
                 local.append((self._index[first], self._index[last]))
             self._avg, self._interp = reconstruction_matrix(self._segment.arc_length, local)
+            terms = self.settings.spatial_terms
+            if 0 < terms < len(self._segment.nodes):
+                s = np.asarray(self._segment.arc_length)
+                basis = np.vander((s - s.mean()) / (np.ptp(s) or 1.0), terms, increasing=True)
+                self._interp = basis @ np.linalg.pinv(basis) @ self._interp
             self._spans = spans
         return self._avg, self._interp
 

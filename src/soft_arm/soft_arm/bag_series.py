@@ -45,6 +45,12 @@ class BagSeries:
     first_skip: dict[str, str] = field(default_factory=dict)  #: kind -> why the first was skipped
     truncated: str = ""  #: why reading stopped before the file's footer ('' = complete file)
     has_metadata: bool = True  #: metadata.yaml present and readable
+    #: (T, N+1, 4) backbone orientations (w, x, y, z), NaN where not recorded
+    quaternions: np.ndarray | None = None
+    #: (M,) kg: the plant's total mass in every /diagnostics status that carried it
+    mass: np.ndarray | None = None
+    #: the reference node's ``<ns>/scenario`` JSON (what the reference is), if recorded
+    scenario: dict | None = None
 
 
 class _Skips:
@@ -115,6 +121,7 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
     backbone: dict[int, np.ndarray] = {}
     diagnostics: list[dict] = []
     description = None
+    scenario = None
     segments: set[int] = set()
     it = _messages(Path(bag), skips)
     while True:
@@ -142,7 +149,9 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
                     references.append((np.asarray(nodes), times, strain))
             elif topic == wire.backbone_topic(ns):
                 backbone[_t_ns(msg.header.stamp)] = np.array(
-                    [[p.position.x, p.position.y, p.position.z] for p in msg.poses], dtype=float)
+                    [[p.position.x, p.position.y, p.position.z, p.orientation.w,
+                      p.orientation.x, p.orientation.y, p.orientation.z] for p in msg.poses],
+                    dtype=float).reshape(-1, 7)
             elif topic == wire.DIAGNOSTICS_TOPIC:
                 for st in msg.status:
                     d = {kv.key: kv.value for kv in st.values}
@@ -151,11 +160,14 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
                              if isinstance(level, bytes) else int(level), message=st.message,
                              stamp=_t_ns(msg.header.stamp) / 1e9)
                     diagnostics.append(d)
-            elif topic == ns + "/description":
+            elif topic in (ns + "/description", ns + "/scenario"):
                 d = json.loads(msg.data)
                 if not isinstance(d, dict):
                     raise ValueError("not a JSON object")
-                description = d
+                if topic.endswith("/scenario"):
+                    scenario = d
+                else:
+                    description = d
         except (ValueError, TypeError, KeyError, AttributeError) as exc:  # WireError: ValueError
             kind = parsed[2] if parsed is not None else topic.rsplit("/", 1)[-1]
             skips.add(kind, f"{topic}: {exc}")
@@ -205,6 +217,7 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
     actuation = np.full((T, n_nodes + 1, 6), np.nan)
     reference = np.full((T, n_nodes + 1, 6), np.nan)
     positions = np.full((T, n_nodes + 1, 3), np.nan)
+    quaternions = np.full((T, n_nodes + 1, 4), np.nan)
     for per in states.values():
         for t, (nodes, vals) in per.items():
             strain[row[t], nodes] = vals
@@ -223,18 +236,27 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
                 reference[inside, j, c] = np.interp(time[inside], times, values[:, col, c])
     for t, p in backbone.items():
         i = _match(time, t / 1e9)
-        if p.shape != (n_nodes + 1, 3):
+        if p.shape != (n_nodes + 1, 7):
             skips.add("backbone", f"{wire.backbone_topic(ns)}: {p.shape[0]} poses, expected "
                                   f"{n_nodes + 1}")
         elif i is not None:
-            positions[i] = p
+            positions[i], quaternions[i] = p[:, :3], p[:, 3:]
+    mass = []
+    for d in diagnostics:
+        try:
+            m = float(d["total_mass_kg"])
+        except (KeyError, TypeError, ValueError):
+            continue
+        if np.isfinite(m):
+            mass.append(m)
     return BagSeries(
         time, strain, reference, actuation, positions, n_nodes, n_segments or len(segments),
         diagnostics, description, skips.count.get("command", 0),
         state_stamps={k: set(v) for k, v in states.items()},
         command_stamps={k: set(v) for k, v in commands.items()},
         skipped=dict(skips.count), first_skip=dict(skips.first), truncated=truncated,
-        has_metadata=has_metadata)
+        has_metadata=has_metadata, quaternions=quaternions,
+        mass=np.array(mass) if mass else None, scenario=scenario)
 
 
 def _positive_int(description: dict | None, key: str) -> int:

@@ -33,6 +33,7 @@ COMMANDS: dict[str, Command] = {
                           "make a bag left by a killed recorder readable"),
     "conformance": Command("soft_arm.conformance", "main",
                            "check an arm or driver against the wire contract"),
+    "robustness": Command("soft_arm.robustness", "main", "tracking with real sensors/actuators"),
 }
 
 

@@ -18,32 +18,90 @@ from arm_interface import wire
 
 from .bag_series import BagSeries, read_series  # noqa: F401 - re-exported (tests, users)
 from .completeness import check, summary
-from .metrics import nrmse, nrmse_by_segment
+from .metrics import default_settling_time, nrmse, nrmse_by_segment
 
 #: exit statuses: the bag is incomplete (no --allow-incomplete); it cannot be reported at all
 EXIT_INCOMPLETE = 1
 EXIT_UNREADABLE = 2
 
 
+def scored_scenario(series: BagSeries):
+    """The paper's reference (no ramp-in) the run is scored against, rebuilt from the reference
+    node's ``<ns>/scenario`` JSON; None when the bag has none (a reference of its own: the
+    recorded reference is scored, without shape metrics). Raises ValueError on a bad JSON."""
+    info = series.scenario
+    if not info:
+        return None
+    from arm_interface.config import ConfigError, load_arm
+    from reference_gen.scenarios import get_scenario
+
+    try:
+        overrides = {"n_nodes": int(info["n_nodes"]), "dt": float(info["dt"])}
+        if info.get("actuation"):
+            overrides["actuation_model"] = str(info["actuation"])
+        arm = load_arm(str(info["arm"]), **overrides)
+        if float(info.get("tip_radius", 0.0)) > 0.0:
+            arm = arm.replace(tip_radius=float(info["tip_radius"]))
+        return get_scenario(str(info["scenario"]), arm,
+                            amplitude_scale=float(info["amplitude_scale"]),
+                            duration=float(info["duration"]))
+    except (KeyError, TypeError, ConfigError) as exc:
+        raise ValueError(f"the recorded scenario description is unusable: {exc}") from None
+
+
 def metrics_from_series(series: BagSeries) -> dict:
-    """metrics.json content from a bag: NRMSE over the samples where state and reference exist."""
+    """metrics.json content from a bag, the same metrics as an in-process run's
+    (soft_arm.experiment.scored_metrics) when the bag holds the scenario: NRMSE against the
+    paper's reference after the settling time and over the whole run, shape, off-axis, mass
+    drift. Without it: NRMSE against the recorded reference over the samples where both exist."""
+    from .experiment import scored_metrics
+
     nodes = np.arange(1, series.n_nodes + 1)
-    ok = np.isfinite(series.strain[:, 1:]).all(axis=(1, 2)) & \
-        np.isfinite(series.reference[:, 1:]).all(axis=(1, 2))
-    ok[0] = False  # t_0 is the initial condition, as in the in-process metrics
-    if not ok.any():
-        raise ValueError("the bag has no sample with both a full state and a reference")
-    s, r = series.strain[ok][:, 1:], series.reference[ok][:, 1:]
-    per_segment = series.n_nodes // max(series.n_segments, 1)
-    per = nrmse(s, r, nodes)
-    seg = nrmse_by_segment(s, r, nodes, lambda j: (j - 1) // per_segment + 1)
+    scenario = scored_scenario(series)
+    full = np.isfinite(series.strain[:, 1:]).all(axis=(1, 2))
+    if scenario is not None:
+        if not full[1:].any():
+            raise ValueError("the bag has no sample with a full state after t_0")
+        keep = np.flatnonzero(full)
+        time = series.time[keep]
+        reference = scenario.evaluate(time, np.arange(series.n_nodes + 1))[0]
+        quaternions = series.quaternions[keep] if series.quaternions is not None else None
+        positions = series.positions[keep]
+        if quaternions is not None and not (np.isfinite(quaternions).all()
+                                            and np.isfinite(positions).all()):
+            quaternions = None  # backbone samples missing: no shape metrics
+        settling = default_settling_time(scenario.duration, "rest")
+        base = scored_metrics(time, series.strain[keep], reference, positions, quaternions,
+                              series.mass, scenario.arm, scenario, settling)
+        base["settings"] = {"settling_time_s": settling, "initial": "rest",
+                            "scenario": scenario.name, "scored_against": "the paper's reference"
+                            " rebuilt from <ns>/scenario (no ramp-in)"}
+        ok = np.zeros_like(full)
+        ok[keep[1:]] = True
+    else:
+        ok = full & np.isfinite(series.reference[:, 1:]).all(axis=(1, 2))
+        ok[0] = False  # t_0 is the initial condition, as in the in-process metrics
+        if not ok.any():
+            raise ValueError("the bag has no sample with both a full state and a reference")
+        s, r = series.strain[ok][:, 1:], series.reference[ok][:, 1:]
+        per_segment = series.n_nodes // max(series.n_segments, 1)
+        per = nrmse(s, r, nodes)
+        seg = nrmse_by_segment(s, r, nodes, lambda j: (j - 1) // per_segment + 1)
+        base = {
+            "nrmse_percent": {c: v.mean_percent for c, v in per.items()},
+            "nrmse_percent_per_node": {c: v.as_dict()["per_node_percent"]
+                                       for c, v in per.items()},
+            "nrmse_percent_per_segment": {str(k): v for k, v in seg.items()},
+            "settings": {"scored_against": "the recorded reference (no <ns>/scenario)"},
+        }
+        if series.mass is not None:
+            base["mass_drift_relative"] = float(
+                np.max(np.abs(series.mass - series.mass[0])) / series.mass[0])
     missing_commands = int(np.isnan(series.actuation[1:, 1:, 0]).any(axis=1).sum())
     errors = [d for d in series.diagnostics if d.get("level", 0) >= 2]
     last = series.diagnostics[-1] if series.diagnostics else {}
     return {
-        "nrmse_percent": {c: v.mean_percent for c, v in per.items()},
-        "nrmse_percent_per_node": {c: v.as_dict()["per_node_percent"] for c, v in per.items()},
-        "nrmse_percent_per_segment": {str(k): v for k, v in seg.items()},
+        **base,
         "samples": int(ok.sum()),
         "t_start_s": float(series.time[0]),
         "t_end_s": float(series.time[-1]),

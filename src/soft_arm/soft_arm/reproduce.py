@@ -179,8 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-figures", action="store_true")
     args = p.parse_args(argv)
     runs = plan(args.scenarios, args.arms, args.duration)
-    if "shear" in args.scenarios and "silicone_rubber" in args.arms:
-        runs += shear_amplitude_sweep("silicone_rubber", args.duration)
+    for arm in ("silicone_paper", "silicone_rubber"):
+        if "shear" in args.scenarios and arm in args.arms:
+            runs += shear_amplitude_sweep(arm, args.duration)
     args.out.mkdir(parents=True, exist_ok=True)
     jobs = [(s, args.out, not args.no_figures) for s in runs]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:

@@ -42,6 +42,7 @@ from std_msgs.msg import Int64
 from arm_interface import wire
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
+    DRIVER_ALIVE_SUFFIX,
     EXIT_CONFIG,
     DriverWatch,
     StopSignal,
@@ -92,7 +93,7 @@ class RecorderNode(Node):
         self.ack_msg = Int64()
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
                                                      qos_profile("diagnostics"))
-        self.driver = DriverWatch(self, wire.state_topic(1, self.namespace))
+        self.driver = DriverWatch(self, wire.state_topic(1, self.namespace), self.namespace)
         self.next_diagnostics = time.monotonic() + 1.0
         for topic, type_str in wire.segment_topics(n_segments, self.namespace).items():
             kind = wire.topic_kind(topic, self.namespace)
@@ -111,8 +112,8 @@ class RecorderNode(Node):
     def _in_scope(self, topic: str) -> bool:
         if topic in (wire.CLOCK_TOPIC, wire.DIAGNOSTICS_TOPIC):
             return True
-        if topic == self.namespace + RECORDER_ACK_SUFFIX:
-            return False  # its own acknowledgements
+        if topic in (self.namespace + RECORDER_ACK_SUFFIX, self.namespace + DRIVER_ALIVE_SUFFIX):
+            return False  # its own acknowledgements; the driver's liveliness (no messages)
         if not self.namespace:
             return topic not in ("/rosout", "/parameter_events")
         return topic.startswith(self.namespace + "/")

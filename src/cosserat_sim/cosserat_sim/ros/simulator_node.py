@@ -85,6 +85,7 @@ from visualization_msgs.msg import MarkerArray
 from arm_interface import command_auth, wire
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
+    advertise_driver,
     arm_from_parameters,
     declare_arm_parameters,
     declare_numbers,
@@ -215,6 +216,7 @@ class SimulatorNode(SimulatorReporting, Node):
             self.ack_sub = self.create_subscription(
                 Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX, self._on_record_ack,
                 qos_profile("command"))
+        self.alive_pub = advertise_driver(self, ns)  # the other nodes watch its liveliness
         self.state_msgs = {k: JointState() for k in self.segments}
         self.clock_msg = Clock()
         self._init_visualization()

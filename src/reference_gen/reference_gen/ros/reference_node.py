@@ -77,7 +77,8 @@ class ReferenceNode(Node):
         self.scenario_pub = self.create_publisher(
             String, wire.normalize_namespace(self.params.namespace) + SCENARIO_SUFFIX, latched)
         self.scenario_pub.publish(String(data=json.dumps(self.description())))
-        self.driver = DriverWatch(self, wire.state_topic(1, self.params.namespace))
+        self.driver = DriverWatch(self, wire.state_topic(1, self.params.namespace),
+                                  self.params.namespace)
         self.window_start = 0
         self._publish_window(0)
         if self.horizon_s > 0.0 and self._window_end(0) < self.last_index:

@@ -167,7 +167,7 @@ class SegmentControllerNode(Node):
             raise ParameterError(command_auth.SEGMENT_KEY_ENV, "expected a hex key") from None
         self.rejected_states = 0
         self.no_reference_said = False
-        self.driver = DriverWatch(self, wire.state_topic(k, ns))
+        self.driver = DriverWatch(self, wire.state_topic(k, ns), ns)
         self.get_logger().info(f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}")
 
     def _on_reference(self, msg: JointTrajectory) -> None:

@@ -1,0 +1,120 @@
+"""Local estimator of one segment (segment_controller.estimation) and its place in the loop."""
+import numpy as np
+import pytest
+
+from arm_interface.config import load_arm
+from cosserat_sim.sensors import SegmentMeasurement, SensorSettings, sensed_spans
+from segment_controller.estimation import EstimatorSettings, SegmentEstimator
+from soft_arm.experiment import ClosedLoop, RunSettings
+
+ARM = load_arm("hydrogel")
+SEG = ARM.segment(2)  # nodes 11..20
+
+
+def _filter(tf):
+    return EstimatorSettings(filter_time_constant=tf, curvature_filter_time_constant=tf)
+
+
+def _measure(t, strain, spans=None, rate=None):
+    spans = spans or tuple((j, j) for j in SEG.nodes)
+    return SegmentMeasurement(t, 2, spans, strain, rate)
+
+
+def _reference(t):
+    s = np.asarray(SEG.arc_length)[:, None]
+    x = np.zeros((10, 6))
+    x[:, 2] = 1.0
+    x[:, 3:] = 500.0 * s / ARM.length * np.sin(3.0 * t)
+    xt = np.zeros((10, 6))
+    xt[:, 3:] = 1500.0 * s / ARM.length * np.cos(3.0 * t)
+    return x, xt
+
+
+def test_a_tracked_reference_is_estimated_without_lag_however_fast():
+    est = SegmentEstimator(SEG, _filter(2.0))
+    for i in range(50):
+        x, xt = _reference(i * SEG.dt)
+        xe, xte = est.update(_measure(i * SEG.dt, x), x, xt)
+        np.testing.assert_allclose(xe, x, atol=1e-9)
+        np.testing.assert_allclose(xte, xt, atol=1e-9)
+
+
+def test_noise_is_filtered_and_a_constant_error_is_recovered():
+    rng = np.random.default_rng(0)
+    est = SegmentEstimator(SEG, _filter(1.0))
+    errors, rates = [], []
+    for i in range(600):
+        x, xt = _reference(i * SEG.dt)
+        y = x - 10.0 + rng.standard_normal(x.shape)  # true error xbar - x = 10, noise 1
+        xe, xte = est.update(_measure(i * SEG.dt, y), x, xt)
+        if i > 100:
+            errors.append((x - xe)[:, 3:] - 10.0)
+            rates.append((xt - xte)[:, 3:])
+    assert abs(np.mean(errors)) < 0.1 and np.std(errors) < 0.5  # 1.0 unfiltered
+    assert np.std(rates) < 1.0  # a backward difference of the noise has std sqrt(2)/dt = 14
+
+
+def test_no_filter_passes_the_measurement_through():
+    est = SegmentEstimator(SEG, _filter(0.0))
+    x, xt = _reference(0.3)
+    y = x + 0.25
+    np.testing.assert_allclose(est.update(_measure(0.3, y), x, xt)[0], y)
+
+
+def test_a_dropped_sample_is_bridged_by_prediction():
+    est = SegmentEstimator(SEG, _filter(0.0))
+    x, xt = _reference(0.0)
+    est.update(_measure(0.0, x - 1.0), x, xt)
+    est.update(_measure(0.1, x - 2.0), x, xt)  # the error grows 10 /s
+    xe, _ = est.update(None, x, xt)
+    np.testing.assert_allclose(x - xe, 3.0)
+    assert est.predicted_only == 1
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_sparse_channels_give_every_node_the_reference_shape_plus_the_error(k):
+    """One channel: a uniform error is exact; two channels: an error linear in s is exact."""
+    spans = sensed_spans(SEG.nodes, k)
+    s = np.asarray(SEG.arc_length)
+    x, xt = _reference(0.4)
+    true_error = np.outer(1.0 + (k - 1) * 100.0 * s, np.ones(6))
+    true = x - true_error
+    means = np.array([true[SEG.nodes.index(a):SEG.nodes.index(b) + 1].mean(0) for a, b in spans])
+    est = SegmentEstimator(SEG, EstimatorSettings())
+    xe, _ = est.update(_measure(0.4, means, spans), x, xt)
+    np.testing.assert_allclose(xe, true, rtol=1e-12, atol=1e-9)
+
+
+def test_an_estimator_accepts_nothing_from_another_segment():
+    est = SegmentEstimator(SEG, EstimatorSettings())
+    x, xt = _reference(0.0)
+    with pytest.raises(ValueError, match="not within its own nodes"):
+        est.update(_measure(0.0, x[:1], ((20, 21),)), x, xt)
+    with pytest.raises(ValueError, match="segment 3's measurement"):
+        est.update(SegmentMeasurement(0.0, 3, ((21, 30),), x[:1], None), x, xt)
+
+
+def test_in_the_loop_a_controller_depends_only_on_its_own_segments_measurement():
+    """Perturb segment 3's measurement: segments 1, 2 and 4..8 command exactly the same."""
+    settings = RunSettings(scenario="bending", duration=1.0, estimator=EstimatorSettings(),
+                           sensors=SensorSettings(sensed_nodes_per_segment=2,
+                                                  publish_rates=False, noise_sigma=1e-3))
+    commands = []
+    for perturb in (False, True):
+        loop = ClosedLoop(settings)
+        measure = loop.sensors.measure
+
+        def tampered(t, strain, rate, measure=measure, perturb=perturb):
+            out = measure(t, strain, rate)
+            if perturb:
+                m = out[2]
+                out[2] = SegmentMeasurement(m.t, m.segment, m.spans, m.strain + 5.0, m.rate)
+            return out
+
+        loop.sensors.measure = tampered
+        loop.step()  # one step: afterwards the shared plant differs, as it should
+        commands.append(loop.offset.copy())
+    rows3 = np.asarray(ARM.segment_nodes(3))
+    others = np.setdiff1d(np.arange(1, ARM.n_nodes + 1), rows3)
+    np.testing.assert_array_equal(commands[0][others], commands[1][others])
+    assert not np.allclose(commands[0][rows3], commands[1][rows3])
