@@ -299,7 +299,8 @@ def test_recorder_records_everything_published(tmp_path):
 
     times, ref, ref_rate, ref_accel = _reference_values()
     for msgs in (_rosbags_read(bag), _mcap_read(bag / "run_0.mcap")):
-        assert {t: len(v) for t, v in msgs.items()} == expected
+        # plus the recorder's own status on /diagnostics (soft_arm/recorder: nothing lost)
+        assert {t: len(v) for t, v in msgs.items() if t != "/diagnostics"} == expected
         for i, m in enumerate(msgs["/arm/segment_1/state"]):
             assert list(m.name) == ros_wire.wire.strain_names(NODES_1)
             s, r = _state_values(i)
@@ -344,8 +345,10 @@ def test_recorder_killed_loses_under_a_second(tmp_path):
         list(read_bag(bag))
     report = repair_bag(bag)
     assert not report.was_complete
-    msgs = _rosbags_read(bag)["/arm/segment_1/state"]
-    assert report.messages == len(msgs) > 100
+    everything = _rosbags_read(bag)
+    msgs = everything["/arm/segment_1/state"]
+    # (besides the states: the recorder's own status on /diagnostics)
+    assert report.messages == sum(len(v) for v in everything.values()) and len(msgs) > 100
     seq = [int(m.position[0]) for m in msgs]
     assert seq == list(range(seq[0], seq[0] + len(seq)))  # contiguous: nothing dropped inside
     last_stamp = msgs[-1].header.stamp.sec + msgs[-1].header.stamp.nanosec * 1e-9

@@ -162,9 +162,11 @@ def test_controllers_subscribe_only_their_own_topics(lockstep_run):
         subs = probe.subscriptions[name]
         own = {wire.state_topic(k, ns), wire.reference_topic(k, ns)}
         assert own <= subs, f"{name} subscribes {sorted(subs)}"
-        foreign = {t for t in subs if t.startswith(ns + "/")} - own
+        foreign = {t for t in subs if t.startswith(ns + "/")} - own - {ns + "/driver/alive"}
         assert not foreign, f"{name} also subscribes {sorted(foreign)}"
-        assert subs - own <= {wire.CLOCK_TOPIC, "/parameter_events"}, sorted(subs)
+        # (and the driver's liveliness topic, which carries no data: it says the driver is up)
+        assert subs - own <= {wire.CLOCK_TOPIC, "/parameter_events", ns + "/driver/alive"}, \
+            sorted(subs)
         arm_pubs = {t for t in probe.publications[name] if t.startswith(ns + "/")}
         assert arm_pubs == {wire.command_topic(k, ns)}, sorted(arm_pubs)
 

@@ -480,8 +480,10 @@ def test_solver_failure_stops_the_run_cleanly(tmp_path, ros_domain_id):
     assert int(stop["stopped_at_step"]) == 10 and float(stop["stopped_at_time_s"]) == 1.0
     assert int(stop["step"]) == 9 and "solver error at step 10" in stop["message"]
     # `soft-arm report` on the bag says the same
+    # (the run stopped: the bag lacks the later steps, so the report needs --allow-incomplete)
     rep = subprocess.run([PYTHON, "-m", "soft_arm.cli", "report", str(out / "bag"), "--out",
-                          str(tmp_path / "again"), "--no-figures"], env=_env(ros_domain_id),
+                          str(tmp_path / "again"), "--no-figures", "--allow-incomplete"],
+                         env=_env(ros_domain_id),
                          capture_output=True, text=True, timeout=120)
     assert rep.returncode == 0, rep.stderr[-2000:]
     assert '"stopped_at_step": "10"' in rep.stdout

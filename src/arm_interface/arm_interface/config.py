@@ -108,6 +108,8 @@ _KEYS: tuple[_Key, ...] = (
     _Key("actuation_model", "choice", "one of " + ", ".join(ACTUATION_MODELS),
          lambda x: x in ACTUATION_MODELS),
     _Key("tip_mass", "number", "a number >= 0 (kg)", _non_negative, required=False, default=0.0),
+    _Key("max_actuator_strain", "number", "a number > 0 (surface strain the actuators can hold "
+         "at most; 1 = 100 %)", _positive, required=False, default=1.0),
 )
 KEYS: dict[str, _Key] = {key.name: key for key in _KEYS}
 
@@ -207,6 +209,7 @@ def build_arm(values: Mapping[str, Any]) -> ArmDescription:
         damping_time=values["damping_time"],
         actuation_model=values["actuation_model"],
         tip_mass=values["tip_mass"],
+        max_actuator_strain=values["max_actuator_strain"],
     )
 
 
@@ -223,7 +226,7 @@ def arm_to_config(arm: ArmDescription) -> dict[str, Any]:
     values.update({k: list(getattr(arm.environment, k)) for k in ("gravity", "drag_coefficients")})
     values["fluid_density"] = arm.environment.fluid_density
     for k in ("n_nodes", "n_segments", "dt", "bdf_alpha", "damping_time", "actuation_model",
-              "tip_mass"):
+              "tip_mass", "max_actuator_strain"):
         values[k] = getattr(arm, k)
     return values
 

@@ -74,6 +74,9 @@ class ArmDescription:
     damping_time: float | None = None
     actuation_model: str = "active_stress"
     tip_mass: float = 0.0  #: point mass at the tip, kg (moves with the tip, feels gravity)
+    #: the strain the actuators can hold at most, as a surface strain (1 = 100 %): the default
+    #: actuator limits are the stresses that hold |v - v*| = this and |u - u*| = this / r(s)
+    max_actuator_strain: float = 1.0
 
     # ---- discretization -------------------------------------------------------------------
     @property

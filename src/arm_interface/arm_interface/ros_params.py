@@ -270,7 +270,8 @@ class DriverWatch:
     - the graph (a driver that does not advertise liveliness): no publisher left on ``topic``
       for ``grace_s`` (quick after a clean exit; ~20 s after a crash).
 
-    Call ``check()`` periodically (spin_until's ``between``); ``lost`` says the driver is gone.
+    Call ``arm()`` once the driver's data arrived, then ``check()`` periodically (spin_until's
+    ``between``); ``lost`` says the driver is gone.
     """
 
     def __init__(self, node, topic: str, namespace: str = "/arm", grace_s: float = 1.0,
@@ -284,7 +285,9 @@ class DriverWatch:
 
         self.node, self.topic, self.grace_s, self.period_s = node, topic, grace_s, period_s
         self.seen = False
+        self.armed = False
         self.alive_seen = False
+        self.alive_count = 0
         self.absent_since: float | None = None
         self.lost = False
         self._next = time.monotonic()
@@ -293,21 +296,27 @@ class DriverWatch:
             driver_alive_qos(), event_callbacks=SubscriptionEventCallbacks(
                 liveliness=self._on_liveliness))
 
+    def arm(self) -> None:
+        """Start judging: call once data from the driver arrived (a stale driver of another run
+        on the same domain must not count)."""
+        self.armed = True
+
     def _on_liveliness(self, info) -> None:
+        self.alive_count = info.alive_count
         if info.alive_count > 0:
             self.alive_seen = True
-        elif self.alive_seen:
-            self.lost = True
 
     def check(self) -> bool:
-        """True once the driver is lost (after it was seen)."""
+        """True once the driver is lost (after the watch was armed and the driver seen)."""
         import time
 
         now = time.monotonic()
-        if self.lost or now < self._next:
+        if self.lost or not self.armed or now < self._next:
             return self.lost
         self._next = now + self.period_s
-        if self.node.count_publishers(self.topic) > 0:
+        if self.alive_seen and self.alive_count == 0:
+            self.lost = True
+        elif self.node.count_publishers(self.topic) > 0:
             self.seen, self.absent_since = True, None
         elif self.seen:
             if self.absent_since is None:

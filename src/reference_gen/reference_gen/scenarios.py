@@ -139,7 +139,7 @@ class SegmentReference:
         for name, value in (("t", float(t)), ("nodes", nodes), ("strain", strain),
                             ("strain_rate", strain_rate), ("strain_accel", strain_accel),
                             ("area_scale", area_scale)):
-            if isinstance(value, np.ndarray):
+            if isinstance(value, np.ndarray) and value.flags.writeable:
                 value.setflags(write=False)
             object.__setattr__(ref, name, value)
         return ref

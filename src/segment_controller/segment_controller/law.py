@@ -212,11 +212,19 @@ class _Sample:
     rate: np.ndarray
 
 
+def _is_segment_reference(value) -> bool:
+    """A reference_gen SegmentReference (checked by name: the law does not import reference_gen)."""
+    cls = type(value)
+    return cls.__name__ == "SegmentReference" and cls.__module__ == "reference_gen.scenarios"
+
+
 def _as_state(name: str, value, n: int) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.shape != (n, 6):
         raise ValueError(f"{name} must be ({n}, 6) for this segment's {n} nodes, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    # one reduction: the sum is finite iff every element is (barring an overflow of the sum,
+    # which only values near 1e308 can cause: no strain or rate is that)
+    if not math.isfinite(a.sum()):
         raise ValueError(f"{name} has non-finite values")
     return a
 
@@ -274,6 +282,16 @@ class SegmentController:
         self._error_integral = np.zeros((n, 6))
         self._integrated_until = -math.inf
         self._matrices_cache: tuple[bytes, LawMatrices] | None = None
+        # the undeformed sections (n, 6): the law's matrices are these times powers of A/A0
+        props = segment_section_properties(segment, 1.0)
+        self._stiffness0 = np.hstack([props.shear_extension_stiffness,
+                                      props.bending_torsion_stiffness])
+        self._inertia0 = np.hstack([np.repeat(props.mass_per_length[:, None], 3, axis=1),
+                                    props.inertia_per_length])
+        self._gain_p, self._gain_v = gains.proportional, gains.derivative
+        self._gain_km, self._gain_i = gains.acceleration, gains.integral
+        self._factor = np.empty((n, 6))
+        self._has_acceleration_gain = bool(self._gain_km.any())
 
     # ---- what the controller is -----------------------------------------------------------
     @property
@@ -323,22 +341,26 @@ class SegmentController:
             scale = np.full(n, float(scale))
         if scale.shape != (n,):
             raise ValueError(f"area_scale must be a scalar or ({n},), got {scale.shape}")
-        if not np.all(np.isfinite(scale)) or np.any(scale <= 0.0):
+        if not (np.isfinite(scale).all() and (scale > 0.0).all()):
             raise ValueError("area_scale must be finite and > 0")
         key = scale.tobytes()
         if self._matrices_cache is not None and self._matrices_cache[0] == key:
-            return self._matrices_cache[1]  # sections change only with the area rule
-        props = segment_section_properties(self._segment, scale)
-        stiffness = np.hstack([props.shear_extension_stiffness, props.bending_torsion_stiffness])
-        damping = np.hstack([props.shear_extension_damping, props.bending_torsion_damping])
-        inertia = np.hstack([np.repeat(props.mass_per_length[:, None], 3, axis=1),
-                             props.inertia_per_length])
-        g = self._gains
+            return self._matrices_cache[1]  # sections change only with the measured stretch
+        # K_se ~ A, K_bt ~ A^2 (isotropic radius); mass rho A0 conserved, rotary inertia ~ A
+        # (arm_interface.description.section_properties, the plant's kernel.update_sections)
+        factor = np.empty((n, 6))
+        factor[:, :3] = scale[:, None]
+        factor[:, 3:] = (scale * scale)[:, None]
+        stiffness = self._stiffness0 * factor
+        damping = self._segment.damping_time * stiffness
+        factor[:, :3] = 1.0
+        factor[:, 3:] = scale[:, None]
+        inertia = self._inertia0 * factor
         mats = LawMatrices(stiffness=stiffness, damping=damping, inertia=inertia,
-                           proportional=g.proportional * stiffness,
-                           derivative=g.derivative * damping,
-                           acceleration=g.acceleration * inertia,
-                           integral=g.integral * stiffness)
+                           proportional=self._gain_p * stiffness,
+                           derivative=self._gain_v * damping,
+                           acceleration=self._gain_km * inertia,
+                           integral=self._gain_i * stiffness)
         for a in (stiffness, damping, inertia, mats.proportional, mats.derivative,
                   mats.acceleration, mats.integral):
             a.setflags(write=False)
@@ -400,6 +422,12 @@ class SegmentController:
 
     # ---- the law --------------------------------------------------------------------------
     def _check_reference(self, name: str, reference) -> None:
+        if _is_segment_reference(reference):
+            # validated when it was made (reference_gen builds it from its own finite formulas)
+            if reference.nodes != self.nodes:
+                raise ValueError(f"{name} is for nodes {tuple(reference.nodes)}, but segment "
+                                 f"{self._segment.segment} owns nodes {self.nodes}")
+            return
         for attr in ("t", "nodes", "strain", "strain_rate", "strain_accel", "area_scale"):
             if not hasattr(reference, attr):
                 raise TypeError(f"{name} must be a SegmentReference (missing .{attr})")
@@ -418,7 +446,8 @@ class SegmentController:
     @staticmethod
     def measured_area_scale(strain: np.ndarray) -> np.ndarray:
         """(n,) A/A0 = 1/|v| of an incompressible section from a measured strain (n, 6)."""
-        return 1.0 / np.linalg.norm(np.asarray(strain, dtype=float)[:, :3], axis=1)
+        v = np.asarray(strain, dtype=float)[:, :3]
+        return 1.0 / np.sqrt(np.einsum("ij,ij->i", v, v))
 
     def _law(self, feedforward, feedback, area_scale) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(offset, strain_gain, rate_gain) with the feedforward terms from ``feedforward``, the
@@ -434,6 +463,29 @@ class SegmentController:
         offset = (offset + mats.proportional * np.asarray(feedback.strain, dtype=float)
                   + mats.derivative * fb_rate + mats.integral * self._error_integral)
         return offset, mats.proportional.copy(), mats.derivative.copy()
+
+    def _sampled_law(self, feedforward, feedback, area, x, xt) -> np.ndarray:
+        """The sampled law in one pass over the segment's nodes (the hot path of command()):
+        a = K (xbar' - x* + p (xbar - x) + i I) + B (xbar'_t + v (xbar_t - x_t)) + km M xbar'_tt
+        with K, B, M of the measured sections (area (n,)); equal to _law's affine form."""
+        scale = area[:, None]
+        f = self._factor
+        f[:, :3] = scale
+        f[:, 3:] = scale * scale
+        stiffness = self._stiffness0 * f
+        ff_rate = self._rate(feedforward)
+        fb_rate = self._rate_at(feedback)
+        strain_terms = self._gain_p * (feedback.strain - x) + self._gain_i * self._error_integral
+        rate_terms = self._gain_v * (fb_rate - xt)
+        if self.actuation_model == "active_stress":
+            strain_terms = strain_terms + (feedforward.strain - UNDEFORMED_STRAIN)
+            rate_terms = rate_terms + ff_rate
+        a = stiffness * (strain_terms + self._segment.damping_time * rate_terms)
+        if self._has_acceleration_gain:
+            f[:, :3] = 1.0
+            f[:, 3:] = scale
+            a = a + self._gain_km * (self._inertia0 * f) * feedforward.strain_accel
+        return a
 
     @property
     def error_integral(self) -> np.ndarray:
@@ -520,10 +572,10 @@ class SegmentController:
             before = self._error_integral.copy() if self._limits_on else None
             self._integrate(x, reference_now)
         area = self.measured_area_scale(x)
+        if self._options == _NO_OPTIONS:
+            return self._sampled_law(reference_next, reference_now, area, x, xt)
         offset, strain_gain, rate_gain = self._law(reference_next, reference_now, area)
         a = offset - strain_gain * x - rate_gain * xt
-        if self._options == _NO_OPTIONS:
-            return a
         return self._actuate(a, reference_next, area, before if integrate else None, x)
 
     def set_actuator_estimate(self, actuation) -> None:

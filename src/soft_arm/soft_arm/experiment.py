@@ -266,7 +266,17 @@ class ClosedLoop:
             # paper-literal eq. 10 cancels the environment load (-f_e) inside the sweep; only the
             # implicit law can, since a sampled local controller does not know its orientation
             self.sim.set_environment_compensation(settings.timing == "implicit")
-        self._ref_now = [self.scenario.reference(0.0, np.asarray(c.nodes)) for c in self.controllers]
+        # the reference is a known trajectory (the reference node publishes it ahead, too):
+        # tabulated once at every sample time t_i = i dt, i = 0..n_steps + 1, nodes 0..N
+        times = np.arange(self.n_steps + 2) * self.arm.dt
+        self._nodes_tuple = tuple(range(self.arm.n_nodes + 1))
+        self._table = self.scenario.evaluate(times, self.all_nodes)
+        self._table_area = 1.0 / np.linalg.norm(self._table[0][..., :3], axis=-1)
+        self._scored_table = self.scored_scenario.evaluate(times, self.all_nodes)[0]
+        for a in (*self._table, self._table_area, self._scored_table):
+            a.setflags(write=False)
+        self._slices = [(c.nodes, slice(c.nodes[0], c.nodes[-1] + 1)) for c in self.controllers]
+        self._ref_now = self._segment_references(0)
         for ctl, ref in zip(self.controllers, self._ref_now):
             # the reference history starts at rest on t_0 (the controllers know nothing earlier)
             ctl.reset(ref)
@@ -328,12 +338,19 @@ class ClosedLoop:
     def time_of(self, i: int) -> float:
         return i * self.arm.dt
 
+    def _segment_references(self, i: int) -> list:
+        """Each controller's own slice of the reference at t_i (tabulated rows, no copies)."""
+        strain, rate, accel = (a[i] for a in self._table)
+        area, t = self._table_area[i], self.time_of(i)
+        return [SegmentReference._trusted(t, nodes, strain[rows], rate[rows], accel[rows],
+                                          area[rows]) for nodes, rows in self._slices]
+
     def step(self):
         """Advance t_i -> t_{i+1}; returns the solver's StepReport."""
         i = self.step_index
         t_next = self.time_of(i + 1)
         strain, rate = self.sim.strains, self.sim.strain_rates
-        ref_next = [self.scenario.reference(t_next, np.asarray(c.nodes)) for c in self.controllers]
+        ref_next = self._segment_references(i + 1)
         if self.sensors is not None or self.estimators is not None:
             return self._step_realistic(strain, rate, ref_next)
         implicit = self.settings.timing == "implicit"
@@ -407,6 +424,9 @@ class ClosedLoop:
 
     def whole_reference(self, t: float) -> np.ndarray:
         """(N+1, 6) the paper's reference at t (s), nodes 0..N: what the run is scored against."""
+        i = int(round(t / self.arm.dt))
+        if 0 <= i < len(self._scored_table) and abs(t - self.time_of(i)) <= 1e-9 * self.arm.dt:
+            return self._scored_table[i]
         return self.scored_scenario.reference(t, self.all_nodes).strain
 
 

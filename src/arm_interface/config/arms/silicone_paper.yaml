@@ -25,3 +25,6 @@ bdf_alpha: 0.0
 damping_time: null
 actuation_model: active_stress
 tip_mass: 0.0
+# default actuator limits (simulator): the stress that holds a surface strain of 100 %
+# (|v - v*| = 1, |u - u*| = 1 / r(s)); commands beyond are clamped
+max_actuator_strain: 1.0

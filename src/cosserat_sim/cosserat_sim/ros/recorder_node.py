@@ -175,6 +175,7 @@ class RecorderNode(Node):
             else:
                 self.lost[k] += max(0, round((stamp - last) / self.dt_ns) - 1)
         self.latest_ns[k] = stamp
+        self.driver.arm()
         ack = min(self.latest_ns.values())
         if ack > self.acked_ns:
             self.acked_ns = ack

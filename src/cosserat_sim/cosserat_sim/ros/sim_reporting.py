@@ -84,6 +84,9 @@ class SimulatorReporting:
             "rejoins": sum(self.rejoins.values()),
             "max_force": self.max_force,
             "max_moment": self.max_moment,
+            "actuator_limits": self.limit_source,
+            "max_force_limit_n": float(self.limits[1:, :3].max()),
+            "max_moment_limit_nm": float(self.limits[1:, 3:].max()),
             "command_timeouts": sum(self.timeouts.values()),
             "deadline_misses": self.deadline_misses,
             "steps_per_s": (self.step_index / wall) if wall > 0 else 0.0,
@@ -98,6 +101,7 @@ class SimulatorReporting:
                                    else -1),
             "recorder_lag_max_steps": self.record_lag_max,
             "recorder_stalls": self.record_stalls,
+            "recorder_acknowledges": self.recorder is not None,
             "all_segments_failed": bool(self.failed) and self.failed >= set(self.segments),
         }
 

@@ -29,9 +29,12 @@ valid one until the timeout), counted per kind (``rejected_length``, ``rejected_
 ``rejected_nonfinite``, ``rejected_stamp``, total ``rejected_commands``). An answer to an earlier
 sample is *late* (``late_commands``), never applied; a failed segment's late answer to the previous
 sample shows its controller is alive, so it rejoins: the wait for the current sample includes it
-again. A valid command beyond ``max_force`` (N, fx fy fz) or ``max_moment`` (N m, mx my mz), per
-component, is clamped to the limit and applied (``clamped_commands``); 0 = no limit (default: a
-simulator has no actuator, and an unlimited plant stays equal to the in-process loop).
+again. A valid command beyond the actuator limits, per node and component, is clamped to the
+limit and applied (``clamped_commands``). The limits are ``max_force`` (N, fx fy fz) and
+``max_moment`` (N m, mx my mz) when set (> 0), else the arm's: the stress that holds a surface
+strain of ``max_actuator_strain`` (preset key, default 1 = 100 %), K_se eps and K_bt eps / r(s);
+no paper scenario comes near them, so the plant stays equal to the in-process loop, and an
+effort of 1e6 is clamped instead of making the solver fail.
 
 Test-only fault: ``test_tip_force`` (N, global [fx, fy, fz]; default zero = off) is applied at
 the tip from ``test_tip_force_from_s`` (sim time) on, to make the solver fail mid-run.
@@ -110,6 +113,8 @@ MODES = ("lockstep", "realtime")
 #: kinds of rejected commands, counted apart on /diagnostics as rejected_<kind>: REJECTION_KINDS
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
+#: s after every subscriber matched that the recorder's acknowledgement publisher is waited for
+ACK_DISCOVERY_S = 2.0
 
 
 class SimulatorNode(SimulatorReporting, Node):
@@ -185,6 +190,12 @@ class SimulatorNode(SimulatorReporting, Node):
             # paper-literal -f_e compensation needs R inside the sweep: implicit timing only
             self.sim.set_environment_compensation(False)
         self.offset = np.zeros((arm.n_nodes + 1, 6))
+        self.limits = self._actuator_limits()
+        self.limit_source = ("max_force/max_moment parameters" if self.max_force > 0.0
+                             and self.max_moment > 0.0 else
+                             f"the arm's max_actuator_strain = {arm.max_actuator_strain}" +
+                             (" and a parameter" if self.max_force > 0.0 or self.max_moment > 0.0
+                              else ""))
         self.sim.set_actuation(self.offset)
         self.sim.solve_static()
 
@@ -277,13 +288,14 @@ class SimulatorNode(SimulatorReporting, Node):
 
     def _declare_fault_parameters(self) -> None:
         """Actuator limits (max_force N, max_moment N m; 0 = none) and the test-only tip load."""
-        self.max_force = declare_typed(self, "max_force", 0.0, "a number >= 0 (N; 0 = no limit)")
+        self.max_force = declare_typed(self, "max_force", 0.0,
+                                       "a number >= 0 (N; 0 = from the arm)")
         self.max_moment = declare_typed(self, "max_moment", 0.0,
-                                        "a number >= 0 (N m; 0 = no limit)")
+                                        "a number >= 0 (N m; 0 = from the arm)")
         for name, value in (("max_force", self.max_force), ("max_moment", self.max_moment)):
             if not (np.isfinite(value) and value >= 0.0):
-                raise ParameterError(name, f"expected a finite number >= 0 (0 = no limit), got "
-                                           f"{value}")
+                raise ParameterError(name, f"expected a finite number >= 0 (0 = from the arm's "
+                                           f"max_actuator_strain), got {value}")
         force = declare_numbers(self, "test_tip_force", [0.0, 0.0, 0.0], "3 numbers (N)")
         self.test_tip_force_from_s = declare_typed(self, "test_tip_force_from_s", 0.0)
         force = np.asarray(list(force), dtype=float)
@@ -299,8 +311,6 @@ class SimulatorNode(SimulatorReporting, Node):
         missing = missing_subscribers(self, self.wait, self.segments, self.params.namespace,
                                       self.state_pubs, self.command_subs, self.clock_pub,
                                       self.diagnostics_pub)
-        if self.ack_sub is not None and self.ack_sub.get_publisher_count() < 1:
-            missing.append("recorder acknowledgements: no matched publisher")
         return missing
 
     def _check_startup(self) -> None:
@@ -326,11 +336,22 @@ class SimulatorNode(SimulatorReporting, Node):
             return
         if now - self.matched_since < self.settle_s:
             return
+        if (self.ack_sub is not None and self.ack_sub.get_publisher_count() < 1
+                and now - self.matched_since < ACK_DISCOVERY_S):
+            return  # the recorder is matched; its acknowledgement publisher may be on its way
         self.startup_timer.cancel()
         self._start()
 
     def _start(self) -> None:
         self.started = True
+        if self.ack_sub is not None and self.ack_sub.get_publisher_count() < 1:
+            # a recorder that does not acknowledge (another tool's): no back-pressure
+            self.get_logger().warning(
+                "the recorder publishes no acknowledgements: lockstep cannot wait for it, so "
+                "samples can be lost if it stalls")
+            self.destroy_subscription(self.ack_sub)
+            self.ack_sub = None
+            self.recorder = None
         if self.wait.any_controller or self.wait.controllers:
             # segment k's controller, as matched now: later publishers on command k are foreign
             self.matched_command_gids = {
@@ -507,20 +528,37 @@ class SimulatorNode(SimulatorReporting, Node):
             self._advance()
             self._pump()
 
+    def _actuator_limits(self) -> np.ndarray:
+        """(N+1, 6) per-node, per-component limits (N: fx fy fz; N m: mx my mz). ``max_force``
+        / ``max_moment`` when set (> 0); else from the arm: the stress that holds a surface
+        strain of ``arm.max_actuator_strain`` eps in the undeformed section, K_se eps and
+        K_bt eps / r(s) (a command beyond holds the arm beyond any physical strain)."""
+        from arm_interface.description import section_properties
+
+        arm = self.arm
+        s = arm.arc_length(np.arange(arm.n_nodes + 1))
+        r = np.asarray(arm.radius(s), dtype=float)
+        props = section_properties(arm.material, r, arm.resolved_damping_time, 1.0)
+        eps = float(arm.max_actuator_strain)
+        limits = np.empty((arm.n_nodes + 1, 6))
+        limits[:, :3] = props.shear_extension_stiffness * eps
+        limits[:, 3:] = props.bending_torsion_stiffness * (eps / r)[:, None]
+        if self.max_force > 0.0:
+            limits[:, :3] = self.max_force
+        if self.max_moment > 0.0:
+            limits[:, 3:] = self.max_moment
+        return limits
+
     def _clamp(self, k: int, actuation: np.ndarray) -> np.ndarray:
-        """The command limited per component to max_force (fx fy fz) and max_moment (mx my mz)."""
-        if self.max_force <= 0.0 and self.max_moment <= 0.0:
+        """The command limited per node and component to the actuator limits."""
+        lim = self.limits[self.rows[k]]
+        if np.all(np.abs(actuation) <= lim):
             return actuation
-        limited = actuation.copy()
-        for cols, limit in ((slice(0, 3), self.max_force), (slice(3, 6), self.max_moment)):
-            if limit > 0.0:
-                np.clip(limited[:, cols], -limit, limit, out=limited[:, cols])
-        if not np.array_equal(limited, actuation):
-            self.clamped[k] += 1
-            self.get_logger().warning(
-                f"segment {k}: command clamped to max_force = {self.max_force} N, max_moment = "
-                f"{self.max_moment} N m (largest |value| {np.abs(actuation).max():.3g})",
-                throttle_duration_sec=1.0)
+        limited = np.clip(actuation, -lim, lim)
+        self.clamped[k] += 1
+        self.get_logger().warning(
+            f"segment {k}: command clamped to the actuator limits ({self.limit_source}; largest "
+            f"|value| {np.abs(actuation).max():.3g})", throttle_duration_sec=1.0)
         return limited
 
     def _rejoin(self, k: int, why: str) -> None:

@@ -8,8 +8,8 @@ Before step 0 a driver waits until everything in its ``wait_for_subscribers`` li
 - any other name (an observer such as the recorder): that node subscribes to every state topic,
   and /clock and /diagnostics are matched as often as the observers there ask;
 - and the driver's own publishers/subscriptions report the matched counts this implies;
-- an observer named ``recorder`` also publishes ``<ns>/recorder/ack`` (the lockstep
-  back-pressure: the driver waits for the recorder's acknowledgements, DESIGN.md section 6).
+- (the simulator's own rule) an observer named ``recorder`` that publishes
+  ``<ns>/recorder/ack`` is waited for in lockstep (back-pressure, DESIGN.md section 6).
 
 A required node that was seen on the graph and then vanishes before step 0 has exited:
 ``vanished`` names it, and the driver stops at once.
@@ -97,10 +97,6 @@ def missing_subscribers(node, wait: WaitList, segments: Iterable[int], namespace
         if state_pubs[k].get_subscription_count() < needed:
             missing.append(f"{topic}: {state_pubs[k].get_subscription_count()} of "
                            f"{needed} subscriptions matched")
-    if "recorder" in wait.observers:
-        ack = wire.normalize_namespace(namespace) + RECORDER_ACK_SUFFIX
-        if not _has(node.get_publishers_info_by_topic(ack), "recorder"):
-            missing.append(f"recorder on {ack}")
     if wait.observers:
         for pub, topic in ((clock_pub, wire.CLOCK_TOPIC), (diagnostics_pub, wire.DIAGNOSTICS_TOPIC)):
             subs = node.get_subscriptions_info_by_topic(topic)

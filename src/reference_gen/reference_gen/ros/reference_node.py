@@ -140,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
         gone = Future()
 
         def watch() -> None:
+            if node.get_clock().now().nanoseconds > 0:  # sim time runs: the driver is ours
+                node.driver.arm()
             if node.driver.check() and not gone.done():
                 print("reference: the driver is gone: exiting", file=sys.stderr, flush=True)
                 gone.set_result(True)

@@ -222,6 +222,7 @@ class SegmentControllerNode(Node):
             return
         if t_ns == self.last_stamp_ns:
             return  # a repeat: answered already
+        self.driver.arm()
         try:
             t, nodes, strain, rate = unpack_state(msg)
             if nodes != self.nodes:
