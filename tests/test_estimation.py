@@ -11,8 +11,9 @@ ARM = load_arm("hydrogel")
 SEG = ARM.segment(2)  # nodes 11..20
 
 
-def _filter(tf):
-    return EstimatorSettings(filter_time_constant=tf, curvature_filter_time_constant=tf)
+def _filter(tf, bandwidth_memory=0.0):
+    return EstimatorSettings(filter_time_constant=tf, curvature_filter_time_constant=tf,
+                             bandwidth_memory=bandwidth_memory)
 
 
 def _measure(t, strain, spans=None, rate=None):
@@ -52,6 +53,27 @@ def test_noise_is_filtered_and_a_constant_error_is_recovered():
             rates.append((xt - xte)[:, 3:])
     assert abs(np.mean(errors)) < 0.1 and np.std(errors) < 0.5  # 1.0 unfiltered
     assert np.std(rates) < 1.0  # a backward difference of the noise has std sqrt(2)/dt = 14
+
+
+@pytest.mark.parametrize("omega, filtered", [(0.05, True), (20.0, False)])
+def test_the_filter_memory_is_limited_by_the_references_own_frequency(omega, filtered):
+    """A 2 s filter on a 0.05 rad/s reference filters the noise; on a 20 rad/s one (omega dt = 2,
+    the shear scenario's) it is shortened to nothing: only the line fit over the nodes acts."""
+    est = SegmentEstimator(SEG, _filter(2.0, bandwidth_memory=5.0))
+    rng = np.random.default_rng(1)
+    errors = []
+    for i in range(300):
+        t = i * SEG.dt
+        x, xt = np.zeros((10, 6)), np.zeros((10, 6))
+        x[:, 3], xt[:, 3] = np.sin(omega * t), omega * np.cos(omega * t)
+        xe, _ = est.update(_measure(t, x + rng.standard_normal(x.shape)), x, xt)
+        if i > 100:
+            errors.append((xe - x)[:, 3])
+    spread = np.std(errors)  # unit noise; a line fit over 10 nodes alone leaves sqrt(2/10)
+    if filtered:
+        assert est.reference_frequency < 0.5 and spread < 0.2
+    else:
+        assert est.reference_frequency > 10.0 and 0.35 < spread < 0.55
 
 
 def test_no_filter_passes_the_measurement_through():

@@ -423,6 +423,28 @@ def test_command_beyond_limit_is_clamped(tmp_path, ros_domain_id, clean_in_proce
     assert float(driver["max_moment"]) == pytest.approx(max_moment, rel=1e-5)
 
 
+def test_huge_commands_are_clamped_by_the_default_limits(tmp_path, ros_domain_id):
+    """No max_force/max_moment given: the arm's default limits (K_se eps, K_bt eps / r) clamp
+    efforts of 1e6 (without a run key the rogue's answers can win the race), and the solver
+    never sees them: the run finishes and no strain is NaN."""
+    rogue = [PYTHON, str(Path(__file__).resolve()), "--rogue", "2:huge"]
+    wait = [f"segment_controller_{k}" for k in range(1, 9)] + ["recorder", "rogue"]
+    system = System(tmp_path, ros_domain_id, 2.0, extra=[("rogue", rogue)],
+                    sim_params={"wait_for_subscribers": wait})
+    try:
+        code = system.wait_simulator(timeout=150)
+    finally:
+        system.close()
+    assert code == 0, "".join(system.sim_lines[-20:])
+    series = _read_independently(system.bag)
+    assert np.isfinite(series.strain[:, 1:]).all()
+    seg2 = _segment_statuses(series)[2][-1]
+    assert int(seg2["clamped_commands"]) >= 1, seg2
+    driver = _driver_statuses(series)[-1]
+    assert "max_actuator_strain" in driver["actuator_limits"], driver["actuator_limits"]
+    assert 0.0 < float(driver["max_moment_limit_nm"]) < 1e6
+
+
 # ---- 3. the solver fails mid-run: a clear stop through the launcher ----------------------------
 def _processes_in_domain(domain_id: int) -> list[int]:
     found = []
@@ -495,7 +517,8 @@ def rogue_main(argv: list[str]) -> int:
     on ``/arm/segment_<k>/command``, stamped with the sample's stamp (so only the content is
     wrong), except kind ``stamp``: a well-formed command stamped 5 samples ahead, then one off the
     sample grid, then one two samples back (late), in turn; kind ``good``: a well-formed command
-    stamped for the current sample (only its sender is wrong); kind ``future_state``: a
+    stamped for the current sample (only its sender is wrong); kind ``huge``: the same with
+    efforts of 1e6 (N, N m); kind ``future_state``: a
     well-formed *state* on segment k's state topic stamped 50 s ahead (to lock its controller
     out). ``--rogue '2:length,3:names'``."""
     import rclpy
@@ -535,6 +558,8 @@ def rogue_main(argv: list[str]) -> int:
             effort[1], effort[4] = math.nan, math.inf
         elif kind == "stamp":
             stamp += (5 * dt_ns, dt_ns // 3, -2 * dt_ns)[sent[k] % 3]
+        elif kind == "huge":
+            effort = np.full(6 * len(nodes), 1e6)  # far beyond any actuator
         elif kind == "future_state":
             fake = JointState(name=list(state.name), position=state.position,
                               velocity=state.velocity)

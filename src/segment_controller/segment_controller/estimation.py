@@ -41,7 +41,14 @@ class EstimatorSettings:
     #: shear/extension strains v (0: none)
     filter_time_constant: float = 0.2
     #: the same for the bending/torsion strains u
-    curvature_filter_time_constant: float = 0.5
+    curvature_filter_time_constant: float = 2.0
+    #: memory (s) of the running estimate of the segment's reference frequency omega_ref
+    #: (0: no bandwidth limit). Each memory T_f above is shortened to
+    #: T_f / (1 + (omega_ref T_f)^4): a filter slower than the reference it tracks lags the
+    #: tracking error the reference drives (shear, omega dt = 2.2: a 0.05-0.5 s filter on u lets
+    #: the structural error grow until the rod solver fails, docs/robustness.md); for the slow
+    #: scenarios (omega T_f ~ 0.1) it changes nothing
+    bandwidth_memory: float = 20.0
     #: project the error at the nodes onto a polynomial in s of this many terms within the
     #: segment (2: a line; 0: off): sensor noise is independent per node, the error is smooth
     spatial_terms: int = 2
@@ -49,7 +56,8 @@ class EstimatorSettings:
     use_measured_rates: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("filter_time_constant", "curvature_filter_time_constant"):
+        for name in ("filter_time_constant", "curvature_filter_time_constant",
+                     "bandwidth_memory"):
             tf = float(getattr(self, name))
             if not (math.isfinite(tf) and tf >= 0.0):
                 raise ValueError(f"EstimatorSettings.{name} must be finite and >= 0 s, got {tf}")
@@ -59,11 +67,13 @@ class EstimatorSettings:
             raise ValueError(f"EstimatorSettings.spatial_terms must be an integer >= 0, got "
                              f"{self.spatial_terms!r}")
 
-    def gains(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(alpha (6,), beta (6,)) of the filter per component at step dt (s)."""
+    def gains(self, dt: float, omega: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(alpha (6,), beta (6,)) of the filter per component at step dt (s), with the
+        memories shortened for a reference of frequency omega (rad/s; 0: none)."""
         alpha, beta = np.ones(6), np.ones(6)
         for cols, tf in ((slice(0, 3), self.filter_time_constant),
                          (slice(3, 6), self.curvature_filter_time_constant)):
+            tf = tf / (1.0 + (omega * tf) ** 4)
             if tf > 0.0:
                 theta = math.exp(-dt / tf)
                 alpha[cols], beta[cols] = 1.0 - theta**2, (1.0 - theta) ** 2
@@ -105,6 +115,8 @@ class SegmentEstimator:
         self._e = np.zeros((n, 6))
         self._e_t = np.zeros((n, 6))
         self._started = False
+        self._bandwidth = np.zeros(2)  # running sums of w log(|d xbar_t/dt| / |xbar_t|), w
+        self._previous_rate: np.ndarray | None = None
         self.predicted_only = 0  #: samples bridged by prediction (dropped)
 
     @property
@@ -116,6 +128,9 @@ class SegmentEstimator:
         self._e[:] = 0.0
         self._e_t[:] = 0.0
         self._started = False
+        self._bandwidth[:] = 0.0
+        self._previous_rate = None
+        self._alpha, self._beta = self.settings.gains(self._dt)
 
     def _matrices(self, spans) -> tuple[np.ndarray, np.ndarray]:
         spans = tuple((int(a), int(b)) for a, b in spans)
@@ -137,6 +152,31 @@ class SegmentEstimator:
             self._spans = spans
         return self._avg, self._interp
 
+    @property
+    def reference_frequency(self) -> float:
+        """Running estimate (rad/s) of the segment's reference frequency: the geometric mean
+        over the memory of |d xbar_t/dt| / |xbar_t| (0 before the reference moves). For a
+        sinusoid this is its omega (the mean of log|tan| over a period is 0), and a one-sample
+        start transient barely moves it."""
+        log_ratio, weight = self._bandwidth
+        return math.exp(log_ratio / weight) if weight > 0.0 else 0.0
+
+    def _track_bandwidth(self, xbar_t: np.ndarray) -> None:
+        memory = self.settings.bandwidth_memory
+        if memory <= 0.0:
+            return
+        previous, self._previous_rate = self._previous_rate, xbar_t.copy()
+        if previous is None:
+            return
+        acc = float(np.sqrt(np.mean(((xbar_t - previous) / self._dt) ** 2)))
+        vel = float(np.sqrt(np.mean(xbar_t ** 2)))
+        if not (acc > 0.0 and vel > 0.0):
+            return
+        w = 1.0 - math.exp(-self._dt / memory)
+        self._bandwidth *= 1.0 - w
+        self._bandwidth += w * np.array([math.log(acc / vel), 1.0])
+        self._alpha, self._beta = self.settings.gains(self._dt, self.reference_frequency)
+
     def update(self, measurement, reference_strain, reference_rate
                ) -> tuple[np.ndarray, np.ndarray]:
         """One sample: measurement (a SegmentMeasurement of this segment, or None when dropped),
@@ -147,6 +187,7 @@ class SegmentEstimator:
         if measurement is not None and measurement.segment != self._segment.segment:
             raise ValueError(f"segment {self._segment.segment} was handed segment "
                              f"{measurement.segment}'s measurement")
+        self._track_bandwidth(xbar_t)
         if measurement is None:
             self._e = self._e + self._dt * self._e_t
             self.predicted_only += 1

@@ -273,10 +273,18 @@ class Launch:
 
     def _pump(self, proc: subprocess.Popen, log: Path) -> None:
         """Copy the simulator's output to its log and pick out the progress lines."""
-        with open(log, "ab") as fh:
+        fh = open(log, "ab")
+        first = fh
+        try:
             for raw in iter(proc.stdout.readline, b""):
-                fh.write(raw)
-                fh.flush()
+                if fh is not None:
+                    try:
+                        fh.write(raw)
+                        fh.flush()
+                    except OSError as exc:  # a full disk: keep reading, or the simulator blocks
+                        self._say(f"cannot write {log}: {exc}; the simulator's output is no "
+                                  f"longer logged")
+                        fh = None
                 line = raw.decode(errors="replace").strip()
                 m = _PROGRESS.match(line)
                 if m:
@@ -287,6 +295,11 @@ class Launch:
                     if line.startswith("started"):
                         self.started_seen = True
                     self._say(f"simulator: {line}")
+        finally:
+            try:
+                first.close()
+            except OSError:
+                pass
 
     def _show_progress(self) -> None:
         done, total, rate = self.progress
@@ -457,7 +470,9 @@ class Launch:
             exit_code = 4 if failures else 0
         metrics = None
         report_dir = None
-        if bag is not None and (bag / "metadata.yaml").exists():
+        if startup_failed:
+            self._say("the run never started: no report")
+        elif bag is not None and (bag / "metadata.yaml").exists():
             lacking = self._check_complete(bag, arm.n_segments, n_steps, sim_code)
             if lacking and not self.interrupted and sim_code == 0:
                 exit_code = exit_code or 4

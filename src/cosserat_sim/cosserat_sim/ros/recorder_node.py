@@ -85,6 +85,7 @@ class RecorderNode(Node):
         self.samples = {k: 0 for k in self.latest_ns}
         self.lost = {k: 0 for k in self.latest_ns}
         self.out_of_sequence = {k: 0 for k in self.latest_ns}
+        self.jump_ns: dict[int, int | None] = {k: None for k in self.latest_ns}
         self.dt_ns = 0  #: sample period, from the first two stamps of a state topic
         self.acked_ns = -1
         self.write_error: str | None = None
@@ -166,10 +167,21 @@ class RecorderNode(Node):
         last = self.latest_ns[k]
         self.samples[k] += 1
         if last >= 0:
-            if stamp <= last or (self.dt_ns > 0 and stamp - last > MAX_GAP * self.dt_ns):
-                # a repeat, or far off the sequence (not the driver's next sample: a stranger's)
-                self.out_of_sequence[k] += 1
+            if stamp <= last:
+                self.out_of_sequence[k] += 1  # a repeat, or older than the newest
                 return
+            if self.dt_ns > 0 and stamp - last > MAX_GAP * self.dt_ns:
+                # far ahead: a loss (real time), or a stranger's stamp. Believed once the next
+                # sample follows it
+                jump = self.jump_ns[k]
+                if jump is None or stamp - jump != self.dt_ns:
+                    self.jump_ns[k] = stamp
+                    self.out_of_sequence[k] += 1
+                    return
+                self.out_of_sequence[k] -= 1
+                self.lost[k] += round((jump - last) / self.dt_ns) - 1
+                last = jump
+            self.jump_ns[k] = None
             if self.dt_ns <= 0:
                 self.dt_ns = stamp - last
             else:

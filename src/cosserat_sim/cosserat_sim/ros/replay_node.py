@@ -51,7 +51,7 @@ from arm_interface import wire
 from arm_interface.ros_wire import WireError, qos_profile, stamp_ns, time_msg_from_ns, unpack_command, unpack_state
 from arm_interface.config import ParameterError
 from cosserat_sim.ros.startup import WaitList, missing_subscribers
-from reference_gen.ros import declare_typed, exit_on_config_error, make_executor, spin_until
+from arm_interface.ros_params import declare_typed, exit_on_config_error, make_executor, spin_until
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 
