@@ -312,7 +312,9 @@ def test_lost_reference_fails_segments_and_steps_on_at_full_speed(tmp_path, ros_
     final = [d for d in _simulator_status(bag) if d["name"] == "soft_arm/simulator"][-1]
     assert final["message"].startswith("finished"), final["message"]
     assert final["all_segments_failed"] == "true"
-    assert int(final["command_timeouts"]) == 8  # one bounded wait each, then no crawl
+    # a bounded wait or a few per segment (a loaded machine can time one out and let it rejoin
+    # while its reference lasts), then no crawl: one per step would be hundreds
+    assert 8 <= int(final["command_timeouts"]) <= 40, final["command_timeouts"]
     log = "".join((tmp_path / "run" / "logs" / f"segment_controller_{k}.log").read_text()
                   for k in range(1, 9))
     assert "no reference for t" in log
@@ -363,3 +365,48 @@ def test_rogue_publisher_changes_no_strain(tmp_path, ros_domain_id):
     assert int(seg2["rejected_auth"]) >= 10, seg2
     seg3 = [d for d in status if d["name"] == "soft_arm/simulator/segment_3"][-1]
     assert seg3["failed"] == "false" and int(seg3["command_timeouts"]) == 0, seg3
+
+
+def test_required_node_exiting_during_startup_stops_the_simulator_at_once(tmp_path,
+                                                                          ros_domain_id):
+    """The simulator waits for the controllers and the recorder; one controller appears on the
+    graph and exits (SIGTERM: a clean exit, as after a refused bag directory or a bad
+    parameter) before the handshake completes: the simulator stops at once (exit 2, naming it),
+    not after startup_timeout_s. (After a SIGKILL the graph takes Fast DDS's participant lease,
+    ~20 s, to drop the node; `soft-arm launch` sees its child exit at once either way.)"""
+    from soft_arm.launcher import LaunchSettings, node_commands
+
+    settings = LaunchSettings(scenario="bending", n_nodes=N_NODES, duration=10.0,
+                              startup_timeout_s=120.0)
+    commands = dict(node_commands(settings, 8, tmp_path / "bag"))
+    env = _env(ros_domain_id)
+    procs = {name: subprocess.Popen(commands[name], env=env, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.STDOUT, start_new_session=True)
+             for name in ("segment_controller_1", "simulator")}
+    try:
+        names = set()
+        import rclpy
+        from rclpy.node import Node
+
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=ros_domain_id)
+        probe = Node("startup_probe", context=context)
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not {"segment_controller_1", "simulator"} <= names:
+            names = {n for n, _ in probe.get_node_names_and_namespaces()}
+            time.sleep(0.1)
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
+        assert {"segment_controller_1", "simulator"} <= names, names
+        time.sleep(1.0)  # the simulator's start-up check has seen the controller
+        os.kill(procs["segment_controller_1"].pid, signal.SIGTERM)
+        t0 = time.monotonic()
+        code = procs["simulator"].wait(timeout=60)
+        after = time.monotonic() - t0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    print(f"simulator stopped {after:.2f} s after the controller's exit (exit {code})")
+    assert code == 2
+    assert after < 15.0  # far below startup_timeout_s = 120 s

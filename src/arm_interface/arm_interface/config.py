@@ -108,8 +108,8 @@ _KEYS: tuple[_Key, ...] = (
     _Key("actuation_model", "choice", "one of " + ", ".join(ACTUATION_MODELS),
          lambda x: x in ACTUATION_MODELS),
     _Key("tip_mass", "number", "a number >= 0 (kg)", _non_negative, required=False, default=0.0),
-    _Key("max_actuator_strain", "number", "a number > 0 (surface strain the actuators can hold "
-         "at most; 1 = 100 %)", _positive, required=False, default=1.0),
+    _Key("max_actuator_strain", "number", "a number > 0 (strain bound of the default actuator "
+         "limits)", _positive, required=False, default=25.0),
 )
 KEYS: dict[str, _Key] = {key.name: key for key in _KEYS}
 

@@ -74,9 +74,9 @@ class ArmDescription:
     damping_time: float | None = None
     actuation_model: str = "active_stress"
     tip_mass: float = 0.0  #: point mass at the tip, kg (moves with the tip, feels gravity)
-    #: the strain the actuators can hold at most, as a surface strain (1 = 100 %): the default
-    #: actuator limits are the stresses that hold |v - v*| = this and |u - u*| = this / r(s)
-    max_actuator_strain: float = 1.0
+    #: strain bound eps of the simulator's default actuator limits: K_se0 eps (N) and
+    #: K_bt0 eps / r0 (N m) per node (cosserat_sim.ros.simulator_node)
+    max_actuator_strain: float = 25.0
 
     # ---- discretization -------------------------------------------------------------------
     @property

@@ -240,6 +240,18 @@ DRIVER_ALIVE_SUFFIX = "/driver/alive"
 DRIVER_LEASE_S = 1.0
 
 
+def leased_qos(depth: int = 10, lease_s: float = DRIVER_LEASE_S):
+    """Reliable, volatile, KEEP_LAST ``depth`` with AUTOMATIC liveliness of ``lease_s``: a
+    reader sees the writer's death within the lease (an event callback), SIGKILL included.
+    Used for the recorder's acknowledgements (cosserat_sim.ros.startup.RECORDER_ACK_SUFFIX)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      liveliness=LivelinessPolicy.AUTOMATIC,
+                      liveliness_lease_duration=Duration(seconds=lease_s))
+
+
 def driver_alive_qos(lease_s: float = DRIVER_LEASE_S):
     """QoS of DRIVER_ALIVE_SUFFIX (driver and watchers alike): the writer's liveliness lapses
     ``lease_s`` after its process dies, SIGKILL included (the graph takes ~20 s, Fast DDS's
@@ -344,6 +356,19 @@ class StopSignal:
         self.code = code
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
+
+    @staticmethod
+    def block() -> None:
+        """Ignore SIGINT/SIGTERM from here on (call when the node starts to exit, and again after
+        rclpy's shutdown): rclpy's shutdown puts Python's default handlers back, and a
+        launcher's SIGINT arriving during the teardown then killed nodes that were already
+        ending cleanly (exit -2, at every normal end once the nodes watched their driver).
+        (Blocking with pthread_sigmask is not enough: it holds the main thread only, and DDS's
+        threads take the signal.)"""
+        import signal
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
     def _on_signal(self, signum, _frame) -> None:
         import os

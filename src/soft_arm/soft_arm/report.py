@@ -99,7 +99,9 @@ def metrics_from_series(series: BagSeries) -> dict:
                 np.max(np.abs(series.mass - series.mass[0])) / series.mass[0])
     missing_commands = int(np.isnan(series.actuation[1:, 1:, 0]).any(axis=1).sum())
     errors = [d for d in series.diagnostics if d.get("level", 0) >= 2]
-    last = series.diagnostics[-1] if series.diagnostics else {}
+    # the simulator's (driver's) last status; the recorder publishes its own on /diagnostics
+    driver = [d for d in series.diagnostics if d.get("name") != "soft_arm/recorder"]
+    last = driver[-1] if driver else {}
     return {
         **base,
         "samples": int(ok.sum()),

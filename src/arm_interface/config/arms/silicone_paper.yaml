@@ -25,6 +25,7 @@ bdf_alpha: 0.0
 damping_time: null
 actuation_model: active_stress
 tip_mass: 0.0
-# default actuator limits (simulator): the stress that holds a surface strain of 100 %
-# (|v - v*| = 1, |u - u*| = 1 / r(s)); commands beyond are clamped
-max_actuator_strain: 1.0
+# default actuator limits (simulator): the stress that holds this strain bound eps in the
+# undeformed section, K_se0 eps (N) and K_bt0 eps / r0 (N m) per node; commands beyond are
+# clamped. Above what the paper's scenarios need (shear: |v - v*| = 4, commands ~12 K_se0)
+max_actuator_strain: 25.0

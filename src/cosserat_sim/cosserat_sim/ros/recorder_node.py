@@ -46,6 +46,7 @@ from arm_interface.ros_params import (
     EXIT_CONFIG,
     DriverWatch,
     StopSignal,
+    leased_qos,
     declare_typed,
     exit_on_config_error,
 )
@@ -90,7 +91,7 @@ class RecorderNode(Node):
         self.acked_ns = -1
         self.write_error: str | None = None
         self.ack_pub = self.create_publisher(Int64, self.namespace + RECORDER_ACK_SUFFIX,
-                                             qos_profile("command"))
+                                             leased_qos())  # its death shows within 1 s
         self.ack_msg = Int64()
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
                                                      qos_profile("diagnostics"))
@@ -330,9 +331,14 @@ def main(args: list[str] | None = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        stop.block()
         node.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            node.destroy_node()
+            rclpy.try_shutdown()
+        except KeyboardInterrupt:
+            pass
+        stop.block()
     if node.write_error is not None:
         print(f"recorder: error: {node.write_error}", file=sys.stderr, flush=True)
         sys.exit(1)

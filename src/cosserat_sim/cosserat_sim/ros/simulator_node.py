@@ -32,7 +32,9 @@ sample shows its controller is alive, so it rejoins: the wait for the current sa
 again. A valid command beyond the actuator limits, per node and component, is clamped to the
 limit and applied (``clamped_commands``). The limits are ``max_force`` (N, fx fy fz) and
 ``max_moment`` (N m, mx my mz) when set (> 0), else the arm's: the stress that holds a surface
-strain of ``max_actuator_strain`` (preset key, default 1 = 100 %), K_se eps and K_bt eps / r(s);
+bound ``max_actuator_strain`` eps (preset key, default 25) in the undeformed section: K_se0 eps
+and K_bt0 eps / r0 per node (the paper's shear scenario reaches |v - v*| = 4 with commands of
+~12 K_se0, so the bound sits above that);
 no paper scenario comes near them, so the plant stays equal to the in-process loop, and an
 effort of 1e6 is clamped instead of making the solver fail.
 
@@ -77,6 +79,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -89,6 +92,7 @@ from arm_interface import command_auth, wire
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
     advertise_driver,
+    leased_qos,
     arm_from_parameters,
     declare_arm_parameters,
     declare_numbers,
@@ -115,6 +119,8 @@ MODES = ("lockstep", "realtime")
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 #: s after every subscriber matched that the recorder's acknowledgement publisher is waited for
 ACK_DISCOVERY_S = 2.0
+#: s the recorder's liveliness may stay lapsed (stopped, not dead) before the run stops
+RECORDER_LAPSE_S = 5.0
 
 
 class SimulatorNode(SimulatorReporting, Node):
@@ -222,11 +228,14 @@ class SimulatorNode(SimulatorReporting, Node):
         self.recorder = "recorder" if "recorder" in self.wait.observers else None
         self.record_ack_ns = -1
         self.record_lag_max = 0
+        self.recorder_alive_seen = False
+        self.recorder_lapsed_since: float | None = None
         self.ack_sub = None
         if self.recorder is not None:
             self.ack_sub = self.create_subscription(
                 Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX, self._on_record_ack,
-                qos_profile("command"))
+                leased_qos(), event_callbacks=SubscriptionEventCallbacks(
+                    liveliness=self._on_recorder_liveliness))
         self.alive_pub = advertise_driver(self, ns)  # the other nodes watch its liveliness
         self.state_msgs = {k: JointState() for k in self.segments}
         self.clock_msg = Clock()
@@ -418,6 +427,16 @@ class SimulatorNode(SimulatorReporting, Node):
         self.blocked_since = None
         self._finish_run(wallclock.perf_counter())
 
+    def _on_recorder_liveliness(self, info) -> None:
+        """The ack writer's 1 s lease lapsed (its process died, or is stopped): if it stays
+        lapsed for RECORDER_LAPSE_S the recorder is taken for gone (a stall of a second or two
+        comes back; SIGKILL never does, and the graph would take ~20 s to say so)."""
+        if info.alive_count > 0:
+            self.recorder_alive_seen = True
+            self.recorder_lapsed_since = None
+        elif self.recorder_alive_seen and self.recorder_lapsed_since is None:
+            self.recorder_lapsed_since = wallclock.perf_counter()
+
     def _on_record_ack(self, msg: Int64) -> None:
         if msg.data <= self.record_ack_ns:
             return
@@ -530,9 +549,9 @@ class SimulatorNode(SimulatorReporting, Node):
 
     def _actuator_limits(self) -> np.ndarray:
         """(N+1, 6) per-node, per-component limits (N: fx fy fz; N m: mx my mz). ``max_force``
-        / ``max_moment`` when set (> 0); else from the arm: the stress that holds a surface
-        strain of ``arm.max_actuator_strain`` eps in the undeformed section, K_se eps and
-        K_bt eps / r(s) (a command beyond holds the arm beyond any physical strain)."""
+        / ``max_moment`` when set (> 0); else from the arm: the stress that holds the strain
+        bound ``arm.max_actuator_strain`` eps in the undeformed section, K_se0 eps and
+        K_bt0 eps / r0 (surface strain eps)."""
         from arm_interface.description import section_properties
 
         arm = self.arm
@@ -611,7 +630,9 @@ class SimulatorNode(SimulatorReporting, Node):
         """Every 0.5 s of the run: the recorder still there (else stop: nothing would be
         recorded), and foreign publishers on the command topics (reported)."""
         if self.recorder is not None and (
-                self.ack_sub.get_publisher_count() < 1
+                (self.recorder_lapsed_since is not None and wallclock.perf_counter()
+                 - self.recorder_lapsed_since > RECORDER_LAPSE_S)
+                or self.ack_sub.get_publisher_count() < 1
                 or any(p.get_subscription_count() < 1 for p in self.state_pubs.values())):
             self._fail("the recorder (a required node) is gone: stopping, the run would go "
                        "unrecorded", self.step_index, self.step_index * self.dt)
@@ -775,9 +796,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simulator: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         code = EXIT_STARTUP_FAILED if node is None else EXIT_RUN_FAILED
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        stop.block()
+        try:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        except KeyboardInterrupt:  # a signal in the window before block() took over
+            pass
+        stop.block()
     return code
 
 

@@ -153,9 +153,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"reference: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         return 1
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        stop.block()
+        try:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        except KeyboardInterrupt:  # a signal in the window before block() took over
+            pass
+        stop.block()
     return 0
 
 

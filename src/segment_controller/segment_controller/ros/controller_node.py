@@ -296,9 +296,14 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
         code = 1
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        stop.block()
+        try:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        except KeyboardInterrupt:  # a signal in the window before block() took over
+            pass
+        stop.block()
     return code
 
 
