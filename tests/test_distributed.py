@@ -287,3 +287,27 @@ def test_backbone_has_every_pose_at_every_sample(lockstep_run):
                 stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
     n_steps = int(round(DURATION_S / 0.1))
     assert sorted(stamps) == [wire.seconds_to_nanoseconds(i * 0.1) for i in range(n_steps + 1)]
+
+
+def test_report_from_the_bag_equals_the_in_process_metrics(lockstep_run):
+    """`soft-arm report` scores the bag alone (the reference rebuilt from /arm/scenario, the shape
+    from /arm/backbone, the mass from /diagnostics) with the same metrics as the in-process run
+    of the same settings: NRMSE after the settling time and over the whole run, the shape errors
+    and the mass drift agree to 1e-9."""
+    import json
+
+    proc, out, _ = lockstep_run
+    assert proc.returncode == 0
+    from soft_arm.experiment import RunSettings, run
+
+    live = run(RunSettings(scenario=SCENARIO, arm="hydrogel", timing="sampled",
+                           duration=DURATION_S, initial="rest")).metrics()
+    bag = json.loads((out / "metrics.json").read_text())
+    assert bag["complete"] is True
+    for key in ("nrmse_percent", "nrmse_percent_whole_run", "shape", "off_axis_rms"):
+        assert set(bag[key]) == set(live[key]), key
+        for name, value in live[key].items():
+            assert bag[key][name] == pytest.approx(value, rel=1e-9, abs=1e-12), (key, name)
+    assert bag["mass_drift_relative"] == live["mass_drift_relative"] == 0.0
+    assert bag["settings"]["settling_time_s"] == live["settings"]["settling_time_s"]
+    assert live["shape"]["tip_orientation_error_max_deg"] > 0.0  # a real comparison

@@ -41,6 +41,9 @@ __all__ = [
     "duration_ns",
     "pack_state",
     "unpack_state",
+    "channel_names",
+    "pack_measurement",
+    "unpack_measurement",
     "pack_command",
     "unpack_command",
     "pack_reference",
@@ -185,6 +188,85 @@ def unpack_state(msg: JointState) -> tuple[float, tuple[int, ...], np.ndarray, n
     _check_finite(position, "state position")
     _check_finite(velocity, "state velocity")
     return time_seconds(msg.header.stamp), nodes, _gather(position, index, n), _gather(velocity, index, n)
+
+
+def channel_names(spans: Sequence[tuple[int, int]]) -> list[str]:
+    """Wire names of sensed channels: ``"<j>/vx"`` for a point (first == last), else
+    ``"<first>-<last>/vx"`` (the mean over nodes first..last), six components per channel."""
+    return [(f"{a}/{c}" if a == b else f"{a}-{b}/{c}")
+            for a, b in spans for c in STRAIN_COMPONENTS]
+
+
+def pack_measurement(
+    msg: JointState | None,
+    stamp_s: float,
+    spans: Sequence[tuple[int, int]],
+    strain: np.ndarray | None,
+    strain_rate: np.ndarray | None,
+) -> JointState:
+    """sensor_msgs/JointState of one segment's *measurement* (sparse / noisy sensing).
+
+    spans: (k,) (first, last) global node spans of the channels; strain (k, 6); strain_rate
+    (k, 6) or None (empty ``velocity``: the driver sends no rates). ``strain is None`` packs a
+    gap (a dropped sample in lockstep): the stamp with empty name, position and velocity.
+    Full point sensing with rates gives the same names as :func:`pack_state`. Raises WireError.
+    """
+    if msg is None:
+        msg = JointState()
+    time_msg(stamp_s, msg.header.stamp)
+    if strain is None:
+        msg.name, msg.position, msg.velocity = [], array.array("d"), array.array("d")
+    else:
+        spans = tuple((int(a), int(b)) for a, b in spans)
+        msg.name = channel_names(spans)
+        msg.position = _values(strain, len(spans), "strain")
+        msg.velocity = (array.array("d") if strain_rate is None else
+                        _values(strain_rate, len(spans), "strain_rate"))
+    if len(msg.effort):
+        msg.effort = array.array("d")
+    return msg
+
+
+def unpack_measurement(
+    msg: JointState,
+) -> tuple[float, tuple[tuple[int, int], ...], np.ndarray, np.ndarray | None]:
+    """(stamp_s, spans (k,) sorted, strain (k, 6), strain_rate (k, 6) or None) of a state message in
+    either form (``"<j>/vx"`` or ``"<first>-<last>/vx"`` channels); k = 0 (no names) is a gap.
+    velocity may be empty (no rates). Raises WireError."""
+    names = list(msg.name)
+    position = np.frombuffer(msg.position, dtype=np.float64) if len(msg.position) else np.empty(0)
+    velocity = np.frombuffer(msg.velocity, dtype=np.float64) if len(msg.velocity) else np.empty(0)
+    spans: list[tuple[int, int]] = []
+    where: dict[tuple[int, int], list[int]] = {}
+    column = {c: i for i, c in enumerate(STRAIN_COMPONENTS)}
+    for flat, name in enumerate(names):
+        head, _, comp = str(name).partition("/")
+        first, dash, last = head.partition("-")
+        try:
+            span = (int(first), int(last) if dash else int(first))
+        except ValueError:
+            raise WireError(f"state name {name!r} is not '<node>/<component>' or "
+                            f"'<first>-<last>/<component>'") from None
+        if comp not in column or span[0] > span[1] or span[0] < 0:
+            raise WireError(f"state name {name!r}: bad span or component")
+        if span not in where:
+            spans.append(span)
+            where[span] = [-1] * 6
+        if where[span][column[comp]] >= 0:
+            raise WireError(f"duplicate state name {name!r}")
+        where[span][column[comp]] = flat
+    spans.sort()  # channels in increasing node order, whatever the order of the names
+    k = len(spans)
+    if any(i < 0 for span in spans for i in where[span]):
+        raise WireError("a state channel lacks some of its six components")
+    if position.size != 6 * k or velocity.size not in (0, 6 * k):
+        raise WireError(f"state message has {6 * k} names but {position.size} positions and "
+                        f"{velocity.size} velocities")
+    _check_finite(position, "state position")
+    _check_finite(velocity, "state velocity")
+    index = np.array([where[span] for span in spans], dtype=int).reshape(k, 6)
+    rate = velocity[index] if velocity.size else None
+    return time_seconds(msg.header.stamp), tuple(spans), position[index], rate
 
 
 def pack_command(

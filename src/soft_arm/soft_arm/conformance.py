@@ -58,7 +58,7 @@ CHECKS: tuple[tuple[str, str], ...] = (
     ("waits_for_subscribers", "no state lost before the controllers and the recorder match: first stamp 0"),
     ("joint_names", "names are exactly the segment's nodes x (vx vy vz ux uy uz), in order"),
     ("stamps", "stamps 0, dt, 2 dt, ... on every segment, no gap, no repeat"),
-    ("values_finite", "position and velocity: 6 per node, finite"),
+    ("values_finite", "position: 6 per node, velocity: 6 per node or empty (no rates); finite"),
     ("clock", "/clock published, non-decreasing, consistent with the state stamps"),
     ("lockstep", "the next state never comes before every segment answered (one answer 0.3 s late)"),
     ("bad_commands_survive", "NaN / wrong length / unknown names / stale stamp: the driver keeps stepping"),
@@ -550,7 +550,8 @@ def _evaluate(h: _Harness, proc, desc, steps, extra, command_timeout, nominal_ok
                 break
         for s in v:
             n = 6 * len(h.nodes[k])
-            if s.position.size != n or s.velocity.size != n:
+            # velocity is optional (a driver without strain rates sends it empty)
+            if s.position.size != n or s.velocity.size not in (0, n):
                 bad_values.append(f"segment {k}: {s.position.size} positions, {s.velocity.size} velocities, expected {n}")
                 break
             if not (np.isfinite(s.position).all() and np.isfinite(s.velocity).all()):

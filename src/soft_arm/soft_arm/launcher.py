@@ -82,6 +82,8 @@ class LaunchSettings:
     executor: str = "events"  #: executor of the simulator, controllers, reference: events | single
     #: extra ROS parameters of the simulator (max_force, max_moment, test_tip_force, ...)
     simulator_params: dict = field(default_factory=dict)
+    #: extra parameters of every segment controller (e.g. estimator: True)
+    controller_params: dict = field(default_factory=dict)
     kill_segment: int = 0  #: fault drill: SIGKILL this segment's controller (0: none) ...
     kill_at_s: float = 0.0  #: ... once the simulator reports sim time >= this (s)
     ramp_time: float | None = None  #: s of the reference's ramp-in; None: the default (rest start)
@@ -176,7 +178,8 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None,
     for k in range(1, n_segments + 1):
         name = f"segment_controller_{k}"
         cmds.append((name, [py, "-m", CONTROLLER_MODULE] + _ros_args(
-            name, ns, {**ex, **arm_params, "segment": k, **gains, "use_sim_time": True})))
+            name, ns, {**ex, **arm_params, "segment": k, **gains, "use_sim_time": True,
+                       **s.controller_params})))
     wait = [f"segment_controller_{k}" for k in range(1, n_segments + 1)]
     if bag_dir is not None:
         wait.append("recorder")
@@ -577,6 +580,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 0: the whole run at once)")
     p.add_argument("--sim-param", action="append", default=[], metavar="NAME:=VALUE",
                    help="extra simulator parameter (YAML value), e.g. max_moment:=1e-4; repeatable")
+    p.add_argument("--controller-param", action="append", default=[], metavar="NAME:=VALUE",
+                   help="extra parameter of every segment controller, e.g. estimator:=true; "
+                        "repeatable")
     p.add_argument("--kill-segment", type=int, default=0, metavar="K",
                    help="fault drill: SIGKILL segment K's controller at --kill-at (not restarted)")
     p.add_argument("--kill-at", type=float, default=0.0, metavar="T",
@@ -602,18 +608,20 @@ def settings_from_args(args: argparse.Namespace) -> LaunchSettings:
         record=not args.no_record, report=not (args.no_report or args.no_record),
         figures=not args.no_figures, quiet=args.quiet, executor=args.executor,
         reference_horizon_s=args.reference_horizon,
-        simulator_params=_sim_params(args.sim_param), kill_segment=args.kill_segment,
+        simulator_params=_sim_params(args.sim_param),
+        controller_params=_sim_params(args.controller_param, "--controller-param"),
+        kill_segment=args.kill_segment,
         kill_at_s=args.kill_at)
 
 
-def _sim_params(items: list[str]) -> dict:
+def _sim_params(items: list[str], flag: str = "--sim-param") -> dict:
     import yaml
 
     out = {}
     for item in items:
         name, sep, value = item.partition(":=")
         if not sep or not name.strip():
-            raise SystemExit(f"soft-arm launch: --sim-param {item!r}: expected NAME:=VALUE")
+            raise SystemExit(f"soft-arm launch: {flag} {item!r}: expected NAME:=VALUE")
         parsed = yaml.safe_load(value)
         if isinstance(parsed, str):  # YAML 1.1 reads 1e-4 as a string
             try:

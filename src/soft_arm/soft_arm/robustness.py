@@ -30,7 +30,7 @@ import json
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, replace
+from dataclasses import asdict, fields, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -139,6 +139,135 @@ def run_row(scenario: str, case: str, duration: float | None, baseline: bool
     return key, _jsonable(row)
 
 
+#: the row the distributed system is checked on (issue 9 item 5)
+DISTRIBUTED_ROW = ("bending", "all_at_once")
+
+
+def launch_args(settings: RunSettings) -> list[str]:
+    """`soft-arm launch` flags running ``settings`` (sampled, from rest, the preset's N) through
+    the ROS nodes: the sensor/actuator models and plant scales as simulator parameters, the
+    estimator and the law options as controller parameters."""
+    if settings.initial != "rest" or settings.plant_arm is not None \
+            or settings.plant_density_scale != 1.0 or settings.fail_segment is not None:
+        raise ValueError("only from-rest rows without plant_arm/density/fail_segment run "
+                         "distributed")
+
+    def listed(x):
+        return "[" + ", ".join(repr(float(v)) for v in x) + "]"
+
+    sim: dict[str, str] = {"plant_youngs_scale": repr(float(settings.plant_youngs_scale)),
+                           "plant_damping_scale": repr(float(settings.plant_damping_scale))}
+    ctl: dict[str, str] = {}
+    sn = settings.sensors
+    if sn is not None:
+        sim.update(sensor_noise_sigma=listed(sn.noise_sigma),
+                   sensor_rate_noise_sigma=listed(sn.rate_noise_sigma),
+                   sensor_bias=listed(sn.bias), sensor_quantization=listed(sn.quantization),
+                   sensor_drop_probability=repr(sn.drop_probability),
+                   publish_rates=str(sn.publish_rates).lower(),
+                   sensed_nodes_per_segment=str(sn.sensed_nodes_per_segment or 0),
+                   sensor_seed=str(int(sn.seed)))
+    ac = settings.actuators
+    if ac is not None:
+        if ac.max_force or ac.max_moment:
+            raise ValueError("actuator saturation: use the simulator's max_force/max_moment")
+        sim.update(actuator_lag=repr(ac.lag), actuator_force_rate_limit=repr(ac.force_rate_limit),
+                   actuator_moment_rate_limit=repr(ac.moment_rate_limit))
+    es = settings.estimator
+    if es is not None:
+        ctl["estimator"] = "true"
+        ctl.update({f.name: (str(v).lower() if isinstance(v, bool) else repr(v))
+                    for f in fields(es) for v in [getattr(es, f.name)]})
+    lo = settings.law_options
+    if lo is not None:
+        ctl.update(actuator_lag=repr(lo.actuator_lag), lag_inversion=lo.lag_inversion,
+                   max_force=repr(lo.max_force), max_moment=repr(lo.max_moment))
+    out = [settings.scenario, "--arm", settings.arm]
+    if settings.duration is not None:
+        out += ["--duration", repr(float(settings.duration))]
+    for name, value in sim.items():
+        out += ["--sim-param", f"{name}:={value}"]
+    for name, value in ctl.items():
+        out += ["--controller-param", f"{name}:={value}"]
+    return out
+
+
+def compare_with_bag(settings: RunSettings, result, bag: Path) -> dict:
+    """Max |distributed - in-process| over the run: every recorded state against what the
+    in-process sensor model measures from the in-process strains (same seed, same draws; a
+    dropped sample must be an empty state), and every node's position (the backbone), m."""
+    from rosbags.highlevel import AnyReader
+
+    from arm_interface import wire
+    from cosserat_sim.sensors import SensorModel
+
+    states, backbone = {}, {}
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            parsed = wire.parse_segment_topic(conn.topic)
+            if (parsed is None or parsed[2] != "state") and not conn.topic.endswith("/backbone"):
+                continue
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            if parsed is not None:
+                states[(parsed[1], stamp)] = np.asarray(msg.position, dtype=float)
+            else:
+                backbone[stamp] = np.array([[p.position.x, p.position.y, p.position.z]
+                                            for p in msg.poses])
+    arm = result.arm
+    segments = range(1, arm.n_segments + 1)
+    model = SensorModel(settings.sensors or SensorSettings(),
+                        [arm.segment_nodes(k) for k in segments])
+    rates = np.zeros_like(result.strain[0])  # the recorded rates are not compared
+    state_diff = position_diff = 0.0
+    missing = 0
+    for i, t in enumerate(result.time):
+        stamp = wire.seconds_to_nanoseconds(i * arm.dt)
+        measured = model.measure(t, result.strain[i], rates)
+        for k in segments:
+            got, m = states.get((k, stamp)), measured[k - 1]
+            if got is None:
+                missing += 1
+                continue
+            want = np.empty(0) if m is None else m.strain.reshape(-1)
+            state_diff = max(state_diff, float(np.abs(got - want).max(initial=0.0))
+                             if got.shape == want.shape else np.inf)
+        if stamp not in backbone:
+            missing += 1
+            continue
+        position_diff = max(position_diff, float(np.abs(backbone[stamp] - result.positions[i]).max()))
+    return {"max_state_diff": state_diff, "max_position_diff_m": position_diff,
+            "missing_samples": missing, "equal_to_1e-9": bool(
+                missing == 0 and state_diff <= 1e-9 and position_diff <= 1e-9)}
+
+
+def distributed_row(scenario: str, case: str, duration: float | None, out: Path,
+                    domain_id: int | None) -> tuple[str, dict]:
+    """The row run through `soft-arm launch` (lockstep, real processes) and compared with its
+    in-process run: the in-process metrics plus compare_with_bag's figures under
+    ``distributed``."""
+    import subprocess
+
+    settings = case_settings(scenario, case, duration)
+    settings.validate()
+    result = run(settings)
+    run_dir = out / f"distributed_{scenario}_{case}"
+    cmd = [sys.executable, "-m", "soft_arm.launcher", *launch_args(settings), "--out",
+           str(run_dir), "--no-report", "--quiet"]
+    if domain_id is not None:
+        cmd += ["--domain-id", str(domain_id)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    key = f"{scenario}/{case} (distributed)"
+    if proc.returncode != 0:
+        return key, {"failed": f"soft-arm launch exit {proc.returncode}: "
+                               f"{(proc.stderr or proc.stdout)[-2000:]}"}
+    metrics = result.metrics()
+    row = {k: metrics[k] for k in ("nrmse_percent", "shape") if k in metrics}
+    row["distributed"] = compare_with_bag(settings, result, run_dir / "bag")
+    row["command"] = " ".join(cmd[2:])
+    return key, _jsonable(row)
+
+
 def _jsonable(value):
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
@@ -190,6 +319,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None,
                    help="s per run (default: each scenario's own)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    p.add_argument("--distributed", action="store_true",
+                   help=f"also run {'/'.join(DISTRIBUTED_ROW)} through `soft-arm launch` and "
+                        f"compare it with its in-process run (1e-9)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS domain of the --distributed run (default: the launcher's)")
     p.add_argument("--baseline", action="store_true",
                    help="the controllers before issue 9: no estimator, no lag-aware feedforward")
     return p
@@ -221,11 +355,20 @@ def main(argv=None) -> int:
             key, row = future.result()
             results[key] = row
     ordered = {f"{s}/{c}": results[f"{s}/{c}"] for s, c in rows}
+    code = 0
+    if args.distributed:
+        args.out.mkdir(parents=True, exist_ok=True)
+        key, row = distributed_row(*DISTRIBUTED_ROW, args.duration, args.out, args.domain_id)
+        ordered[key] = row
+        equal = row.get("distributed", {}).get("equal_to_1e-9", False)
+        print(f"{key}: {'equals' if equal else 'DIFFERS from'} the in-process row: "
+              f"{row.get('distributed', row.get('failed'))}")
+        code = 0 if equal else 1
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "robustness.json").write_text(json.dumps(ordered, indent=2))
     (args.out / "robustness.md").write_text(table(ordered))
-    print(table(ordered))
-    return 0
+    print(table({k: v for k, v in ordered.items() if "(distributed)" not in k}))
+    return code
 
 
 if __name__ == "__main__":

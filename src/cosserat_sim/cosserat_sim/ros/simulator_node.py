@@ -101,8 +101,11 @@ from arm_interface.ros_params import (
     make_executor,
     spin_until,
 )
-from arm_interface.ros_wire import WireError, pack_state, qos_profile, stamp_ns, time_msg, unpack_command
+from arm_interface.ros_wire import (WireError, pack_measurement, pack_state, qos_profile, stamp_ns,
+                                    time_msg, unpack_command)
+from cosserat_sim.actuators import ActuatorModel, ActuatorSettings
 from cosserat_sim.errors import SolverError
+from cosserat_sim.sensors import SensorModel, SensorSettings
 from cosserat_sim.ros.startup import (
     RECORDER_ACK_SUFFIX,
     WaitList,
@@ -189,9 +192,10 @@ class SimulatorNode(SimulatorReporting, Node):
             raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
 
         self._declare_fault_parameters()
+        self._declare_realism_parameters()
 
         # ---- the plant: at rest, zero actuation, passive static equilibrium under gravity ----
-        self.sim = RodSimulator(arm)
+        self.sim = RodSimulator(self._plant_arm(arm))
         if arm.actuation_model == "distributed_load":
             # paper-literal -f_e compensation needs R inside the sweep: implicit timing only
             self.sim.set_environment_compensation(False)
@@ -313,6 +317,62 @@ class SimulatorNode(SimulatorReporting, Node):
                                                    f"{force.tolist()}")
         self.test_tip_force = force if np.any(force != 0.0) else None
         self.test_tip_force_applied = False
+
+    def _plant_arm(self, arm):
+        """The true arm: ``plant_youngs_scale`` on E, ``plant_damping_scale`` on the damping time
+        (resolved before E is scaled), as soft_arm.experiment's plant mismatch; 1, 1 (the
+        default): the described arm itself. Limits and description keep the described arm."""
+        import dataclasses
+
+        e = declare_typed(self, "plant_youngs_scale", 1.0, "a number > 0")
+        tau = declare_typed(self, "plant_damping_scale", 1.0, "a number > 0")
+        for name, value in (("plant_youngs_scale", e), ("plant_damping_scale", tau)):
+            if not (np.isfinite(value) and value > 0.0):
+                raise ParameterError(name, f"expected a finite number > 0, got {value}")
+        if e == 1.0 and tau == 1.0:
+            return arm
+        material = dataclasses.replace(arm.material,
+                                       youngs_modulus=arm.material.youngs_modulus * e)
+        return arm.replace(material=material, damping_time=arm.resolved_damping_time * tau)
+
+    def _declare_realism_parameters(self) -> None:
+        """The sensor and actuator models (issue 9; cosserat_sim.sensors / .actuators), all off
+        by default (then the states are the true strains and rates, as before). Per-component
+        lists are [vx vy vz ux uy uz] (1 and 1/m; rates per s)."""
+        six = "6 numbers >= 0 ([vx vy vz ux uy uz])"
+        sensed = declare_typed(self, "sensed_nodes_per_segment", 0,
+                               "an integer >= 0 (channels per segment; 0 = every node)")
+        lag = declare_typed(self, "actuator_lag", 0.0, "a number >= 0 (s)")
+        try:
+            sensors = SensorSettings(
+                noise_sigma=tuple(declare_numbers(self, "sensor_noise_sigma", [0.0] * 6, six)),
+                rate_noise_sigma=tuple(declare_numbers(self, "sensor_rate_noise_sigma",
+                                                       [0.0] * 6, six)),
+                bias=tuple(declare_numbers(self, "sensor_bias", [0.0] * 6, "6 numbers")),
+                quantization=tuple(declare_numbers(self, "sensor_quantization", [0.0] * 6, six)),
+                drop_probability=declare_typed(self, "sensor_drop_probability", 0.0,
+                                               "a number in [0, 1)"),
+                publish_rates=declare_typed(self, "publish_rates", True),
+                sensed_nodes_per_segment=sensed if sensed > 0 else None,
+                seed=declare_typed(self, "sensor_seed", 0, "an integer"))
+            actuators = ActuatorSettings(
+                lag=lag,
+                force_rate_limit=declare_typed(self, "actuator_force_rate_limit", 0.0,
+                                               "a number >= 0 (N/s; 0 = none)"),
+                moment_rate_limit=declare_typed(self, "actuator_moment_rate_limit", 0.0,
+                                                "a number >= 0 (N m/s; 0 = none)"))
+        except ValueError as exc:
+            raise ParameterError("sensor/actuator parameters", str(exc)) from None
+        if sensed < 0:
+            raise ParameterError("sensed_nodes_per_segment", f"expected an integer >= 0, got {sensed}")
+        # ONE model, measured once per sample: the same draws as in-process for the same seed
+        try:
+            self.sensors = None if sensors.ideal else SensorModel(
+                sensors, [self.arm.segment_nodes(k) for k in self.segments])
+        except ValueError as exc:
+            raise ParameterError("sensed_nodes_per_segment", str(exc)) from None
+        self.actuators = None if actuators.ideal else ActuatorModel(actuators, self.arm.dt,
+                                                                    self.arm.n_nodes + 1)
 
     # ---- start-up: wait until every expected subscriber is matched ------------------------
     def missing_subscribers(self) -> list[str]:
@@ -462,9 +522,19 @@ class SimulatorNode(SimulatorReporting, Node):
         # the answers to the last sample are never waited for (nor warned about)
         self.waiting = self.mode == "lockstep" and self.step_index < self.n_steps
         self.publish_wall = wallclock.perf_counter()
+        measured = None if self.sensors is None else self.sensors.measure(t, strain, rate)
         for k in self.segments:
             rows = self.rows[k]
-            msg = pack_state(self.state_msgs[k], t, self.node_tuples[k], strain[rows], rate[rows])
+            if measured is None:
+                msg = pack_state(self.state_msgs[k], t, self.node_tuples[k], strain[rows],
+                                 rate[rows])
+            elif measured[k - 1] is None and self.mode == "realtime":
+                continue  # a dropped sample: nothing arrives
+            else:  # a dropped sample in lockstep: a gap (stamp, no channels), still answered
+                m = measured[k - 1]
+                msg = pack_measurement(self.state_msgs[k], t, () if m is None else m.spans,
+                                       None if m is None else m.strain,
+                                       None if m is None else m.rate)
             if self.keys is not None:
                 msg.header.frame_id = command_auth.tag(
                     self.keys[k], self.t_ns, msg.name,
@@ -689,7 +759,8 @@ class SimulatorNode(SimulatorReporting, Node):
                 self.test_tip_force_applied = True
                 self.get_logger().warning(f"test_tip_force {self.test_tip_force.tolist()} N "
                                           f"applied from t = {t_next:.6g} s")
-            self.sim.set_actuation(self.offset)
+            self.sim.set_actuation(self.offset if self.actuators is None else
+                                   self.actuators.step(self.offset))
             report = self.sim.step()
         except SolverError as exc:
             self._fail(f"solver error at step {self.step_index + 1} (t = {t_next:.6g} s): {exc}",

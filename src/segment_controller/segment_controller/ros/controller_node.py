@@ -28,6 +28,7 @@ driver has been gone from the graph for 1 s, and on SIGINT/SIGTERM.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 import sys
 
 import numpy as np
@@ -45,6 +46,7 @@ from arm_interface.ros_wire import (
     qos_profile,
     stamp_ns,
     time_ns,
+    unpack_measurement,
     unpack_reference,
     unpack_state,
 )
@@ -60,7 +62,8 @@ from arm_interface.ros_params import (
     spin_until,
 )
 from reference_gen.scenarios import SegmentReference
-from segment_controller.law import SegmentController
+from segment_controller.estimation import EstimatorSettings, SegmentEstimator
+from segment_controller.law import LawOptions, SegmentController
 from segment_controller.ros import declare_gain_parameters
 
 #: a stamp and a reference sample time match within this (ns): stamps are round(t * 1e9)
@@ -104,6 +107,19 @@ class _Trajectory:
         return ref
 
 
+@dataclass(frozen=True)
+class _Measurement:
+    """One segment's received sample, as SegmentEstimator.update takes it (the fields of
+    cosserat_sim.sensors.SegmentMeasurement; the controller does not import the plant).
+    spans (k,) (first, last) global nodes; strain (k, 6); rate (k, 6) or None."""
+
+    t: float
+    segment: int
+    spans: tuple
+    strain: np.ndarray
+    rate: np.ndarray | None
+
+
 NODE_NAME = "segment_controller"
 
 
@@ -145,7 +161,8 @@ class SegmentControllerNode(Node):
                 f"{self.segment_index}")
         # the only part of the arm this controller is given: its own sections
         self.controller = SegmentController(arm.segment(self.segment_index), gains, "sampled",
-                                            reference_rate)
+                                            reference_rate, options=self._declare_law_options())
+        self.estimator = self._declare_estimator(arm.segment(self.segment_index))
         del arm
         self.nodes = tuple(self.controller.nodes)
         ns, k = self.params.namespace, self.segment_index
@@ -169,6 +186,51 @@ class SegmentControllerNode(Node):
         self.no_reference_said = False
         self.driver = DriverWatch(self, wire.state_topic(k, ns), ns)
         self.get_logger().info(f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}")
+
+    def _declare_law_options(self) -> LawOptions | None:
+        """What the controller knows of its actuators (segment_controller.law.LawOptions):
+        ``actuator_lag`` s, ``lag_inversion``, ``max_force`` N, ``max_moment`` N m; all 0 (the
+        default): no options, the law as before."""
+        values = {"actuator_lag": declare_typed(self, "actuator_lag", 0.0, "a number >= 0 (s)"),
+                  "lag_inversion": declare_typed(self, "lag_inversion", "full"),
+                  "max_force": declare_typed(self, "max_force", 0.0, "a number >= 0 (N)"),
+                  "max_moment": declare_typed(self, "max_moment", 0.0, "a number >= 0 (N m)")}
+        try:
+            options = LawOptions(**values)
+        except ValueError as exc:
+            raise ParameterError("actuator_lag/lag_inversion/max_force/max_moment",
+                                 str(exc)) from None
+        return None if options == LawOptions(lag_inversion=options.lag_inversion) else options
+
+    def _declare_estimator(self, segment) -> SegmentEstimator | None:
+        """``estimator`` (default false: the state is used as it comes, full sensing with rates
+        only) and its EstimatorSettings fields (defaults: EstimatorSettings()). With it the node
+        takes sparse channels, states without rates and gaps (a dropped sample: empty names)."""
+        on = declare_typed(self, "estimator", False)
+        base = EstimatorSettings()
+        values = {name: declare_typed(self, name, getattr(base, name), expected)
+                  for name, expected in (("filter_time_constant", "a number >= 0 (s)"),
+                                         ("curvature_filter_time_constant", "a number >= 0 (s)"),
+                                         ("bandwidth_memory", "a number >= 0 (s)"),
+                                         ("spatial_terms", "an integer >= 0"),
+                                         ("use_measured_rates", ""))}
+        try:
+            settings = EstimatorSettings(**values)
+        except ValueError as exc:
+            raise ParameterError("estimator parameters", str(exc)) from None
+        return SegmentEstimator(segment, settings) if on else None
+
+    def _measurement(self, msg: JointState):
+        """(t, SegmentMeasurement or None for a gap) of a state, for the estimator.
+        Raises WireError."""
+        t, spans, strain, rate = unpack_measurement(msg)
+        if not spans:
+            return t, None
+        if spans[0][0] < self.nodes[0] or spans[-1][1] > self.nodes[-1] or any(
+                a > b for a, b in spans):
+            raise WireError(f"state channels {spans} are not within this segment's nodes "
+                            f"{self.nodes[0]}..{self.nodes[-1]}")
+        return t, _Measurement(t, self.segment_index, spans, strain, rate)
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
@@ -209,6 +271,8 @@ class SegmentControllerNode(Node):
                 f"state at t = {t_ns / 1e9:.6f} s after a gap (last answered {since}): law "
                 f"restarted (reference history at rest, integral zero)")
         self.controller.reset(reference)
+        if self.estimator is not None:
+            self.estimator.reset()  # its filter state belongs to the samples before the gap
 
     def _on_state(self, msg: JointState) -> None:
         t_ns = stamp_ns(msg)
@@ -224,9 +288,12 @@ class SegmentControllerNode(Node):
             return  # a repeat: answered already
         self.driver.arm()
         try:
-            t, nodes, strain, rate = unpack_state(msg)
-            if nodes != self.nodes:
-                raise WireError(f"state covers nodes {nodes}, this segment owns {self.nodes}")
+            if self.estimator is not None:
+                t, measurement = self._measurement(msg)
+            else:
+                t, nodes, strain, rate = unpack_state(msg)
+                if nodes != self.nodes:
+                    raise WireError(f"state covers nodes {nodes}, this segment owns {self.nodes}")
         except WireError as exc:
             self.get_logger().error(f"rejected state at t = {t_ns / 1e9:.6f} s: {exc}")
             return
@@ -248,7 +315,14 @@ class SegmentControllerNode(Node):
         try:
             if self.last_stamp_ns is None or abs(t_ns - self.last_stamp_ns - dt_ns) > STAMP_TOLERANCE_NS:
                 self._restart_law(now, t_ns)
-            actuation = self.controller.command(strain, rate, now, nxt)
+            if self.estimator is None:
+                actuation = self.controller.command(strain, rate, now, nxt)
+            else:
+                x, xt = self.estimator.update(measurement, now.strain,
+                                              self.controller.law_rate(now))
+                # a gap is answered from the prediction, the integral frozen (anti-windup)
+                actuation = self.controller.command(x, xt, now, nxt,
+                                                    integrate=measurement is not None)
         except ValueError as exc:
             self.get_logger().error(f"law failed at t = {t:.6f} s: {exc}")
             return
