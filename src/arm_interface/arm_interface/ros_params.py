@@ -8,8 +8,13 @@ without ROS.
 """
 from __future__ import annotations
 
+import faulthandler
 import sys
 from dataclasses import dataclass, fields
+
+# a native crash in a node (rclpy's EventsExecutor has known ones, ros2/rclpy#1644) prints the
+# Python stack to the node's log instead of vanishing with signal 11
+faulthandler.enable()
 
 #: exit status of every executable for a bad parameter or arm description (before it starts)
 EXIT_CONFIG = 2

@@ -102,6 +102,9 @@ class RecorderNode(Node):
             self._subscribe(topic, type_str, wire.qos_spec(kind))
         self.discovery_period = period
         self._discover()
+        # acknowledgements are monotonic, so repeating the newest is harmless; it recovers one
+        # published before the driver's subscription matched (which would stall the lockstep)
+        self.create_timer(0.25, self._repeat_ack)
         if self.executor_kind == "single":
             self.create_timer(period, self._discover)
             self.create_timer(0.1, self.bag.maybe_flush)
@@ -193,6 +196,10 @@ class RecorderNode(Node):
         if ack > self.acked_ns:
             self.acked_ns = ack
             self.ack_msg.data = ack
+            self.ack_pub.publish(self.ack_msg)
+
+    def _repeat_ack(self) -> None:
+        if self.acked_ns >= 0:
             self.ack_pub.publish(self.ack_msg)
 
     def publish_diagnostics(self, final: bool = False) -> None:
