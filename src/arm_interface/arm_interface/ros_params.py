@@ -13,8 +13,12 @@ import sys
 from dataclasses import dataclass, fields
 
 # a native crash in a node (rclpy's EventsExecutor has known ones, ros2/rclpy#1644) prints the
-# Python stack to the node's log instead of vanishing with signal 11
-faulthandler.enable()
+# Python stack to the node's log instead of vanishing with signal 11 (not where stderr is no
+# file, e.g. captured by a test runner)
+try:
+    faulthandler.enable()
+except (OSError, ValueError, AttributeError):
+    pass
 
 #: exit status of every executable for a bad parameter or arm description (before it starts)
 EXIT_CONFIG = 2

@@ -129,6 +129,11 @@ def node_name(args: list[str] | None = None) -> str:
     no segment is given."""
     from rclpy.parameter import Parameter
 
+    if any(a.startswith("__node:=") or ":__node:=" in a or a.startswith("__name:=")
+           for a in (sys.argv if args is None else args)):
+        # remapped: the name is given. No probe node: it would carry the remapped name, and a
+        # driver that saw it appear and vanish would take this controller for dead
+        return NODE_NAME
     probe = rclpy.create_node(NODE_NAME, allow_undeclared_parameters=True,
                               automatically_declare_parameters_from_overrides=True)
     try:
@@ -349,7 +354,8 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
-        name = exit_on_config_error("segment_controller", node_name)
+        name = exit_on_config_error("segment_controller",
+                                    lambda: node_name(sys.argv if argv is None else argv))
         node = exit_on_config_error("segment_controller", lambda: SegmentControllerNode(name))
         executor = exit_on_config_error("segment_controller", lambda: make_executor(node))
         gone = Future()
