@@ -11,7 +11,7 @@ STAMP := $(VENV)/.soft-arm-installed
 PACKAGES := arm_interface reference_gen segment_controller cosserat_sim soft_arm
 PACKAGING := $(wildcard $(foreach p,$(PACKAGES),src/$(p)/setup.py src/$(p)/setup.cfg \
 	src/$(p)/pyproject.toml src/$(p)/package.xml src/$(p)/resource/scripts/*)) \
-	$(wildcard config/arms/*.yaml config/nodes.yaml src/cosserat_sim/launch/*.launch.py)
+	$(wildcard config/arms/*.yaml config/nodes.yaml src/soft_arm/launch/*.launch.py)
 
 # Every ROS process stays on this machine, on a domain of its own per run: 1..40 (the engineers'
 # development ranges lie above). tests/conftest.py walks on from this id for each test.

@@ -1,4 +1,4 @@
-"""The ROS launch file (src/cosserat_sim/launch/soft_arm.launch.py) driven through `launch`'s
+"""The ROS launch file (src/soft_arm/launch/soft_arm.launch.py) driven through `launch`'s
 Python API, as `ros2 launch` does. `launch` and `launch_ros` are not on PyPI: skipped unless a
 ROS install provides them. Checks: the installed nodes.yaml is the default params file and a
 params file reaches the nodes, a short run gives a complete bag (exit 0), and a failing node
@@ -15,7 +15,7 @@ launch = pytest.importorskip("launch")
 pytest.importorskip("launch_ros")
 
 REPO = Path(__file__).resolve().parents[1]
-LAUNCH_FILE = REPO / "src/cosserat_sim/launch/soft_arm.launch.py"
+LAUNCH_FILE = REPO / "src/soft_arm/launch/soft_arm.launch.py"
 
 
 @pytest.fixture

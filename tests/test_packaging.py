@@ -151,8 +151,8 @@ def test_colcon_installs_the_ros2_run_layout(colcon_install):
     for preset in (REPO / "config" / "arms").glob("*.yaml"):
         installed = colcon_install / "share/arm_interface/config/arms" / preset.name
         assert installed.read_text() == preset.read_text()
-    for launch in (REPO / "src/cosserat_sim/launch").glob("*.launch.py"):
-        assert (colcon_install / "share/cosserat_sim/launch" / launch.name).is_file()
+    for launch in (REPO / "src/soft_arm/launch").glob("*.launch.py"):
+        assert (colcon_install / "share/soft_arm/launch" / launch.name).is_file()
     # one nodes.yaml, shipped by arm_interface; the launch file loads it from there
     assert (colcon_install / "share/arm_interface/config/nodes.yaml").read_text() == \
         (REPO / "config/nodes.yaml").read_text()

@@ -35,11 +35,8 @@ DATA_FILES = [
 if EXECUTABLES:
     DATA_FILES.append((f"lib/{PACKAGE}", [f"resource/scripts/{exe}" for exe in EXECUTABLES]))
 
-LAUNCH_FILES = sorted(glob("launch/*.launch.py"))
-if LAUNCH_FILES:
-    DATA_FILES.append((f"share/{PACKAGE}/launch", LAUNCH_FILES))
-# config/nodes.yaml ships with arm_interface (share/arm_interface/config); the launch file
-# loads it from there
+# the launch file ships with soft_arm (it resolves the scenario, which the plant never sees);
+# config/nodes.yaml ships with arm_interface (share/arm_interface/config)
 
 
 class InstallData(install_data):

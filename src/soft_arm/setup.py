@@ -5,6 +5,7 @@ setup.cfg there, so the same executables also ship as wrappers in lib/<pkg> via 
 Either way `ros2 run <pkg> <exe>` finds them once the prefix is on AMENT_PREFIX_PATH
 (DESIGN.md section 7).
 """
+from glob import glob
 import os
 import xml.etree.ElementTree as ET
 
@@ -33,6 +34,9 @@ DATA_FILES = [
 ]
 if EXECUTABLES:
     DATA_FILES.append((f"lib/{PACKAGE}", [f"resource/scripts/{exe}" for exe in EXECUTABLES]))
+LAUNCH_FILES = sorted(glob("launch/*.launch.py"))
+if LAUNCH_FILES:
+    DATA_FILES.append((f"share/{PACKAGE}/launch", LAUNCH_FILES))
 
 
 class InstallData(install_data):

@@ -1,7 +1,7 @@
 """ROS 2 launch file of the distributed system (for a ROS install with `launch` and `launch_ros`;
 on the pip environment use `soft-arm launch`, which starts the same processes).
 
-    ros2 launch cosserat_sim soft_arm.launch.py scenario:=bending arm:=hydrogel \
+    ros2 launch soft_arm soft_arm.launch.py scenario:=bending arm:=hydrogel \
         driver:=simulator output:=out/bag
 
 Starts the bag recorder, the reference node, one segment controller per segment (8, named
