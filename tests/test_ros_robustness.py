@@ -244,9 +244,13 @@ def test_killed_simulator_every_node_exits_by_itself(tmp_path, ros_domain_id):
                               simulator_params={"progress_period_s": 0.05})
     commands = node_commands(settings, 8, tmp_path / "bag")
     env = _env(ros_domain_id)
-    procs = {}
+    procs, logs = {}, {}
     for name, argv in commands:
-        out = subprocess.PIPE if name == "simulator" else subprocess.DEVNULL
+        if name == "simulator":
+            out = subprocess.PIPE
+        else:
+            logs[name] = tmp_path / f"{name}.log"
+            out = logs[name].open("w")
         procs[name] = subprocess.Popen(argv, env=env, stdout=out, stderr=subprocess.STDOUT,
                                        text=True, start_new_session=True)
     try:
@@ -270,12 +274,15 @@ def test_killed_simulator_every_node_exits_by_itself(tmp_path, ros_domain_id):
                 p.kill()
     print(f"every node gone {gone_after:.2f} s after the simulator's SIGKILL")
     assert not left, sorted(left)
-    # the target is 5 s: met when the liveliness-lost event arrives (lease 1 s; measured 1.8 s).
-    # Fast DDS does not always deliver it (ros2/rmw_fastrtps#384): in 1 of 5 loaded suite runs
-    # the graph fallback (the participant lease) took 22 s. Bound by that fallback, not the target
-    assert gone_after < 40.0
-    assert all(p.returncode == 0 for n, p in procs.items() if n != "simulator"), \
-        {n: p.returncode for n, p in procs.items()}
+    # the driver's heartbeat stops: every watcher gives up DRIVER_HEARTBEAT_TIMEOUT_S (3 s)
+    # later (the target is 5 s; a bound with room for a loaded machine, far below the graph
+    # fallback's ~20 s, Fast DDS's participant lease)
+    assert gone_after < 12.0
+    for name, log in logs.items():
+        assert "the driver is gone (no heartbeat for" in log.read_text(), (name, log.read_text())
+    failed = {n: (p.returncode, logs[n].read_text()[-1500:]) for n, p in procs.items()
+              if n != "simulator" and p.returncode != 0}
+    assert not failed, failed
 
 
 def test_ctrl_c_is_a_clean_stop(tmp_path, ros_domain_id):

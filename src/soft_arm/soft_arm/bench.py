@@ -1,17 +1,28 @@
 """`soft-arm bench`: the project's benchmark figures (a benchmark, not a test: no pass/fail).
 
 Rod core (cosserat_sim.bench): Till's cantilever, the hydrogel arm passive and active, scaling in N.
-In-process closed loop: steps/s of the bending scenario with eight controllers, both timings.
-Distributed system (soft_arm.system_bench): lockstep steps/s of the full system and real-time
-deadline misses, and the memory growth of every process over a long lockstep soak.
+In-process closed loop: steps/s of the bending scenario with eight controllers, both timings, and
+``rod_step_us``, the rod step alone for the distributed runs' settings.
+Distributed system (soft_arm.system_bench): the DDS floor (the same processes and handshake with
+no physics and no law) and the lockstep steps/s of the full system beside it, with and without
+the recorder, and their ratios; real-time deadline misses; the memory growth of every process
+over a long lockstep soak.
+
+``--system-only`` (under 3 min on the 2-core machine): the floor, the lockstep runs, their
+ratios, both in-process rates and ``rod_step_us``, side by side in one run.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import time
 from pathlib import Path
+
+#: lockstep steps of the distributed runs, replayed for rod_step_us (soft_arm.system_bench)
+ROD_STEPS = 2000
+ROD_STEPS_QUICK = 150
 
 
 def closed_loop_figures(duration: float = 30.0) -> dict:
@@ -28,28 +39,84 @@ def closed_loop_figures(duration: float = 30.0) -> dict:
     return out
 
 
+def rod_step_figures(steps: int = ROD_STEPS, repeats: int = 3) -> dict:
+    """``rod_step_us``: wall time of RodSimulator.step() alone (µs per step) for the lockstep
+    runs' settings: the bending scenario on hydrogel (the preset's N = 80, dt = 0.1 s), sampled
+    timing, from rest, ``steps`` steps. The in-process loop computes the commands once; the rod
+    then replays them from the same start ``repeats`` times with only step() timed (the best
+    run reported, as cosserat_sim.bench does). ``replay_exact`` says the replay ended on the
+    loop's own final strains, bit for bit (the same physics was timed)."""
+    import numpy as np
+
+    from arm_interface.config import load_arm
+
+    from .experiment import ClosedLoop, RunSettings
+
+    loop = ClosedLoop(RunSettings(scenario="bending", arm="hydrogel", timing="sampled",
+                                  duration=steps * load_arm("hydrogel").dt))
+    sim = loop.sim
+    start = sim.snapshot()
+    commands = []
+    for _ in range(steps):
+        loop.step()
+        commands.append(loop.applied_actuation())
+    final = sim.strains
+    best = math.inf
+    iterations = 0
+    for _ in range(repeats):
+        sim.restore(start)
+        wall, iterations = 0.0, 0
+        for command in commands:
+            sim.set_actuation(command)
+            t0 = time.perf_counter()
+            report = sim.step()
+            wall += time.perf_counter() - t0
+            iterations += report.iterations
+        best = min(best, wall)
+    return {"value": 1e6 * best / steps, "steps": steps, "repeats": repeats,
+            "mean_iterations": iterations / steps, "n_nodes": loop.arm.n_nodes,
+            "dt_s": loop.arm.dt, "replay_exact": bool(np.array_equal(sim.strains, final))}
+
+
+def _load_average() -> float:
+    import os
+
+    return round(os.getloadavg()[0], 2)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="soft-arm bench", description=__doc__)
     p.add_argument("--json", type=Path, default=None, help="also write the figures here")
     p.add_argument("--only", choices=("core", "closed_loop", "system"), nargs="*",
                    default=["core", "closed_loop", "system"])
+    p.add_argument("--system-only", action="store_true",
+                   help="the DDS floor and the lockstep runs side by side, the in-process rates "
+                        "and rod_step_us (no rod-core suite, no real-time or soak runs)")
     p.add_argument("--quick", action="store_true", help="shorter runs (rough figures)")
     args = p.parse_args(argv)
+    t0 = time.monotonic()
     figures: dict = {"machine": {"python": platform.python_version(), "cpu": platform.processor(),
-                                 "date": time.strftime("%Y-%m-%d %H:%M:%S")}}
-    if "core" in args.only:
+                                 "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+                                 "load_average_before": _load_average()}}
+    only = ["closed_loop", "system"] if args.system_only else args.only
+    if "core" in only:
         from cosserat_sim.bench import run_core_benchmarks
 
         figures.update(run_core_benchmarks(quick=args.quick))
-    if "closed_loop" in args.only:
+    if "closed_loop" in only:
         figures.update(closed_loop_figures(5.0 if args.quick else 30.0))
-    if "system" in args.only:
+        figures["rod_step_us"] = rod_step_figures(ROD_STEPS_QUICK if args.quick else ROD_STEPS)
+    if "system" in only:
         try:
             from .system_bench import run_system_benchmarks
         except ImportError as exc:
             figures["system"] = f"not available: {exc}"
         else:
-            figures.update(run_system_benchmarks(quick=args.quick))
+            parts = ("floor", "lockstep") if args.system_only else \
+                ("floor", "lockstep", "realtime", "soak")
+            figures.update(run_system_benchmarks(quick=args.quick, only=parts))
+    figures["machine"].update(load_average_after=_load_average(),
+                              wall_s=round(time.monotonic() - t0, 1))
     text = json.dumps(figures, indent=2)
     print(text)
     if args.json is not None:

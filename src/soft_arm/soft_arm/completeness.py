@@ -7,6 +7,10 @@ driver publishes (``<ns>/description``, JSON). A command may be missing for a re
 saw: the simulator counts, per segment, the steps it took with zero actuation because no valid
 command came (``zero_actuation_steps`` on /diagnostics: a failed or killed controller); up to that
 many missing commands are the run's, not the recording's. Anything else missing was lost.
+
+A *gap* (a lockstep sample the sensor lost: a state with the stamp and no channels,
+docs/hardware_driver.md section 2) is a recorded state: the recording is complete, the sensing
+was not. Gaps are counted apart, per state topic (``details["sensor_gaps"]``), never as missing.
 Imports no ROS.
 """
 from __future__ import annotations
@@ -15,7 +19,8 @@ from dataclasses import dataclass, field
 
 from arm_interface import wire
 
-from .bag_series import BagSeries, _Grid
+from .bag_records import Grid
+from .bag_series import BagSeries
 
 
 @dataclass
@@ -48,14 +53,16 @@ def check(series: BagSeries, bag: str = "", namespace: str = wire.DEFAULT_NAMESP
     """What the bag lacks. ``complete`` is True only when nothing below is a problem."""
     problems: list[str] = []
     details: dict = {"truncated": series.truncated or None, "metadata_yaml": series.has_metadata,
-                     "skipped_messages": dict(series.skipped), "topics": {}}
+                     "skipped_messages": dict(series.skipped), "topics": {},
+                     "sensor_gaps": {wire.state_topic(k, namespace): n
+                                     for k, n in series.gaps_per_segment().items()}}
     if series.truncated:
         problems.append(f"the .mcap is cut off ({series.truncated}); `soft-arm repair-bag {bag}` "
                         f"closes it")
     elif not series.has_metadata:
         problems.append(f"no readable metadata.yaml (ros2 bag cannot open the bag); "
                         f"`soft-arm repair-bag {bag}` writes it")
-    grid = _Grid.of(series.description)
+    grid = Grid.of(series.description)
     n_segments = series.n_segments
     if series.description is None or not grid.n_steps or not grid.dt_s:
         problems.append(f"no usable {wire.normalize_namespace(namespace)}/description (n_steps, "

@@ -423,6 +423,8 @@ class Launch:
                 for c in self.children:
                     if c is sim or c.proc.poll() is None or getattr(c, "reported", False):
                         continue
+                    if c.proc.returncode == 0 and _ends_within(sim.proc, 2.0):
+                        break  # the run's normal end: a node saw the driver go first
                     c.reported = True  # type: ignore[attr-defined]
                     line = f"{c.name} exited with code {c.proc.returncode} (log: {c.log})"
                     started = self.progress[1] > 0 or self.started_seen
@@ -533,6 +535,15 @@ class Launch:
         else:
             self._say(f"bag complete: {want} samples on each of {len(topics)} topics")
         return short
+
+
+def _ends_within(proc, timeout_s: float) -> bool:
+    """Whether ``proc`` exits within ``timeout_s`` (s)."""
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return False
+    return True
 
 
 def _tail(path: Path, n: int = 15) -> list[str]:

@@ -1,7 +1,11 @@
 """`soft-arm report BAG`: metrics.json and figures computed from a recorded bag alone.
 
 Works for a simulated run and for a run on real hardware alike: it reads only the wire contract's
-topics (per-segment state, command and reference, the backbone poses and /diagnostics).
+topics (per-segment state, command and reference, the backbone poses and /diagnostics), in every
+form a driver may publish its states (docs/hardware_driver.md section 2): full sensing, sparse
+channels (each scored against the reference averaged over its nodes), no strain rates, and gaps
+(counted per segment in ``sensing``, never interpolated). A metric that cannot be computed from
+what was recorded (the shape without a backbone) is null, with the reason in ``not_computed``.
 """
 from __future__ import annotations
 
@@ -19,6 +23,7 @@ from arm_interface import wire
 from .bag_series import BagSeries, read_series  # noqa: F401 - re-exported (tests, users)
 from .completeness import check, summary
 from .metrics import default_settling_time, nrmse, nrmse_by_segment
+from .sensed_metrics import channel_reference, sensed_metrics, spread_over_nodes
 
 #: exit statuses: the bag is incomplete (no --allow-incomplete); it cannot be reported at all
 EXIT_INCOMPLETE = 1
@@ -53,32 +58,45 @@ def metrics_from_series(series: BagSeries) -> dict:
     """metrics.json content from a bag, the same metrics as an in-process run's
     (soft_arm.experiment.scored_metrics) when the bag holds the scenario: NRMSE against the
     paper's reference after the settling time and over the whole run, shape, off-axis, mass
-    drift. Without it: NRMSE against the recorded reference over the samples where both exist."""
+    drift. Without it: NRMSE against the recorded reference over the samples where both exist.
+
+    Under full sensing without gaps every node is scored (as in-process); otherwise (sparse
+    channels, gaps) every sensed channel against the reference averaged over its nodes, over the
+    samples it has (soft_arm.sensed_metrics). ``sensing`` says which, with the channels and the
+    gaps per segment; a metric that cannot be computed from what was recorded is null, with its
+    reason in ``not_computed``.
+    """
+    scenario = scored_scenario(series)
+    if series.full_sensing:
+        base, ok = _node_metrics(series, scenario)
+    else:
+        base, ok = _channel_metrics(series, scenario)
+    missing_commands = int(np.isnan(series.actuation[1:, 1:, 0]).any(axis=1).sum())
+    errors = [d for d in series.diagnostics if d.get("level", 0) >= 2]
+    # the simulator's (driver's) last status; the recorder publishes its own on /diagnostics
+    driver = [d for d in series.diagnostics if d.get("name") != "soft_arm/recorder"]
+    last = driver[-1] if driver else {}
+    return {
+        **base,
+        "sensing": _sensing(series),
+        "samples": int(ok.sum()),
+        "t_start_s": float(series.time[0]),
+        "t_end_s": float(series.time[-1]),
+        "samples_without_full_command": missing_commands,
+        "malformed_commands_recorded": series.malformed_commands,
+        "stopped_with_error": errors[-1] if errors else None,
+        "last_diagnostics": last,
+        "description": series.description,
+    }
+
+
+def _node_metrics(series: BagSeries, scenario) -> tuple[dict, np.ndarray]:
+    """(metrics, scored rows) of a bag with every node's state at every sample."""
     from .experiment import scored_metrics
 
     nodes = np.arange(1, series.n_nodes + 1)
-    scenario = scored_scenario(series)
     full = np.isfinite(series.strain[:, 1:]).all(axis=(1, 2))
-    if scenario is not None:
-        if not full[1:].any():
-            raise ValueError("the bag has no sample with a full state after t_0")
-        keep = np.flatnonzero(full)
-        time = series.time[keep]
-        reference = scenario.evaluate(time, np.arange(series.n_nodes + 1))[0]
-        quaternions = series.quaternions[keep] if series.quaternions is not None else None
-        positions = series.positions[keep]
-        if quaternions is not None and not (np.isfinite(quaternions).all()
-                                            and np.isfinite(positions).all()):
-            quaternions = None  # backbone samples missing: no shape metrics
-        settling = default_settling_time(scenario.duration, "rest")
-        base = scored_metrics(time, series.strain[keep], reference, positions, quaternions,
-                              series.mass, scenario.arm, scenario, settling)
-        base["settings"] = {"settling_time_s": settling, "initial": "rest",
-                            "scenario": scenario.name, "scored_against": "the paper's reference"
-                            " rebuilt from <ns>/scenario (no ramp-in)"}
-        ok = np.zeros_like(full)
-        ok[keep[1:]] = True
-    else:
+    if scenario is None:
         ok = full & np.isfinite(series.reference[:, 1:]).all(axis=(1, 2))
         ok[0] = False  # t_0 is the initial condition, as in the in-process metrics
         if not ok.any():
@@ -93,25 +111,132 @@ def metrics_from_series(series: BagSeries) -> dict:
                                        for c, v in per.items()},
             "nrmse_percent_per_segment": {str(k): v for k, v in seg.items()},
             "settings": {"scored_against": "the recorded reference (no <ns>/scenario)"},
+            **_no_shape(NO_SCENARIO),
         }
-        if series.mass is not None:
-            base["mass_drift_relative"] = float(
-                np.max(np.abs(series.mass - series.mass[0])) / series.mass[0])
-    missing_commands = int(np.isnan(series.actuation[1:, 1:, 0]).any(axis=1).sum())
-    errors = [d for d in series.diagnostics if d.get("level", 0) >= 2]
-    # the simulator's (driver's) last status; the recorder publishes its own on /diagnostics
-    driver = [d for d in series.diagnostics if d.get("name") != "soft_arm/recorder"]
-    last = driver[-1] if driver else {}
+        base.update(_mass_drift(series))
+        return base, ok
+    if not full[1:].any():
+        raise ValueError("the bag has no sample with a full state after t_0")
+    keep = np.flatnonzero(full)
+    time = series.time[keep]
+    reference = scenario.evaluate(time, np.arange(series.n_nodes + 1))[0]
+    quaternions = series.quaternions[keep] if series.quaternions is not None else None
+    positions = series.positions[keep]
+    whole_backbone = quaternions is not None and bool(
+        np.isfinite(quaternions).all() and np.isfinite(positions).all())
+    settling = default_settling_time(scenario.duration, "rest")
+    base = scored_metrics(time, series.strain[keep], reference, positions,
+                          quaternions if whole_backbone else None, series.mass, scenario.arm,
+                          scenario, settling)
+    if whole_backbone:
+        scored = time[1:] >= time[0] + settling - 1e-9 * scenario.arm.dt
+        base.update(not_computed={}, shape_source=_shape_source(series, int(scored.sum()), 0))
+    else:  # the backbone is missing at some samples: the shape from those that have it
+        base.update(_shape(series, scenario, keep, settling))
+    base["settings"] = {"settling_time_s": settling, "initial": "rest",
+                        "scenario": scenario.name, "scored_against": "the paper's reference"
+                        " rebuilt from <ns>/scenario (no ramp-in)"}
+    ok = np.zeros_like(full)
+    ok[keep[1:]] = True
+    return base, ok
+
+
+def _channel_metrics(series: BagSeries, scenario) -> tuple[dict, np.ndarray]:
+    """(metrics, rows with a sensed sample) of a bag with sparse channels or gaps."""
+    rows = np.arange(len(series.time))
+    if scenario is not None:
+        reference = scenario.evaluate(series.time, np.arange(series.n_nodes + 1))[0]
+        settling = default_settling_time(scenario.duration, "rest")
+        against = "the paper's reference rebuilt from <ns>/scenario (no ramp-in)"
+    else:
+        reference, settling = series.reference, 0.0
+        against = "the recorded reference (no <ns>/scenario)"
+    dt = float((series.description or {}).get("dt", 0.0) or 0.0)
+    measured = series.channel_strain
+    base = sensed_metrics(series.time, measured, channel_reference(reference, series.channels),
+                          series.channels, settling, dt)
+    base["settings"] = {"settling_time_s": settling,
+                        "scored_against": against + ", each sensed channel against it averaged "
+                        "over the channel's nodes (what its controller tracks)"}
+    if scenario is not None:
+        base["settings"].update(initial="rest", scenario=scenario.name)
+        base.update(_shape(series, scenario, rows, settling))
+    else:
+        base.update(_no_shape(NO_SCENARIO))
+    base.update(_mass_drift(series))
+    ok = np.isfinite(measured).any(axis=(1, 2))
+    ok[0] = False
+    return base, ok
+
+
+NO_SCENARIO = ("no <ns>/scenario in the bag: there is no reference backbone to compare the "
+               "shape with")
+
+
+def _no_shape(reason: str) -> dict:
+    return {"shape": None, "shape_whole_run": None,
+            "not_computed": {"shape": reason, "shape_whole_run": reason}}
+
+
+def _shape(series: BagSeries, scenario, rows: np.ndarray, settling: float) -> dict:
+    """shape / shape_whole_run from the recorded backbone at ``rows`` (sample indices, the
+    first one t_0), or null with the reason when no scored sample has the whole backbone."""
+    from .shape import shape_metrics
+
+    time = series.time[rows]
+    p, q = series.positions[rows], series.quaternions[rows]
+    have = np.isfinite(p).all(axis=(1, 2)) & np.isfinite(q).all(axis=(1, 2))
+    have[0] = False  # t_0 is the initial condition
+    dt = float((series.description or {}).get("dt", 0.0) or 0.0)
+    window = time >= time[0] + settling - 1e-9 * dt  # as soft_arm.experiment.scored_metrics
+    window[0] = False
+    scored = have & window
+    if not scored.any():
+        recorded = "" if np.isfinite(series.positions).any() else (
+            " (no <ns>/backbone recorded: the driver has no shape sensing)")
+        means = sum(1 for _, a, b in series.channels if a != b)
+        sparse = (f"; the shape is not reconstructed from the {len(series.channels)} sensed "
+                  f"strain channels ({means} of them means over several nodes)") if means else ""
+        return _no_shape(f"no scored sample has the whole backbone{recorded}{sparse}")
+    return {"shape": shape_metrics(scenario, time[scored], p[scored], q[scored]),
+            "shape_whole_run": shape_metrics(scenario, time[have], p[have], q[have]),
+            "not_computed": {},
+            "shape_source": _shape_source(series, int(scored.sum()),
+                                          int((window & ~have).sum()))}
+
+
+def _shape_source(series: BagSeries, scored: int, without: int) -> dict:
+    """Where the shape metrics come from: the scored samples with the whole backbone, and those
+    left out because it was not recorded at them."""
+    return {"topic": "<ns>/backbone (the driver's shape sensing)", "scored_samples": scored,
+            "scored_samples_without_backbone": without}
+
+
+def _mass_drift(series: BagSeries) -> dict:
+    if series.mass is None:
+        return {}
+    return {"mass_drift_relative": float(
+        np.max(np.abs(series.mass - series.mass[0])) / series.mass[0])}
+
+
+def _sensing(series: BagSeries) -> dict:
+    """What the driver sensed: the channels per segment, gaps per segment, strain rates."""
+    gaps = series.gaps_per_segment()
+    states = series.states_with_rates + series.states_without_rates
+    rates = ("recorded" if not series.states_without_rates else
+             "not recorded (empty velocity)" if not series.states_with_rates else
+             f"recorded in {series.states_with_rates} of {states} states")
+    means = sum(1 for _, a, b in series.channels if a != b)
     return {
-        **base,
-        "samples": int(ok.sum()),
-        "t_start_s": float(series.time[0]),
-        "t_end_s": float(series.time[-1]),
-        "samples_without_full_command": missing_commands,
-        "malformed_commands_recorded": series.malformed_commands,
-        "stopped_with_error": errors[-1] if errors else None,
-        "last_diagnostics": last,
-        "description": series.description,
+        "form": "full" if not series.sparse_states else "sparse",
+        "scored": ("per node" if series.full_sensing else
+                   "per sensed channel, against the reference averaged over its nodes"),
+        "channels_per_segment": {str(k): v for k, v in series.channel_names().items()},
+        "channels": len(series.channels),
+        "channels_averaging_several_nodes": means,
+        "gaps_per_segment": {str(k): n for k, n in gaps.items()},
+        "gaps": int(sum(gaps.values())),
+        "strain_rates": rates,
     }
 
 
@@ -193,7 +318,12 @@ def _figures(series: BagSeries, metrics: dict, out_dir: Path) -> list[str]:
               file=sys.stderr)
         return []
     act = np.where(np.isfinite(series.actuation), series.actuation, np.nan)
-    written = write_figures(series.time, series.strain, series.reference, act, series.positions,
+    strain, reference = series.strain, series.reference
+    if not series.full_sensing:  # each channel drawn over the nodes it spans (a figure only)
+        strain = spread_over_nodes(series.channel_strain, series.channels, series.n_nodes)
+        reference = spread_over_nodes(channel_reference(series.reference, series.channels),
+                                      series.channels, series.n_nodes)
+    written = write_figures(series.time, strain, reference, act, series.positions,
                             arm, desc.get("scenario", _guess_scenario(metrics)), out_dir,
                             prog="soft-arm report")
     return [p.name for p in written]
@@ -240,6 +370,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"soft-arm report: warning: incomplete bag: {summary(m['missing'])}",
               file=sys.stderr)
     print(json.dumps({"nrmse_percent": m["nrmse_percent"], "samples": m["samples"],
+                      "sensing": {k: m["sensing"][k] for k in ("form", "gaps", "strain_rates")},
+                      "not_computed": m["not_computed"],
                       "complete": m["complete"], "stopped_with_error": m["stopped_with_error"]},
                      indent=2))
     print(f"wrote {out}/metrics.json")

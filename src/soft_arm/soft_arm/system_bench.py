@@ -1,8 +1,8 @@
 """Benchmarks of the distributed system (`soft-arm bench --only system`): figures, no pass/fail.
 
-Every run is the full system started exactly as `soft-arm launch` starts it (soft_arm.launcher:
-recorder, reference node, one controller process per segment, simulator, each a separate
-process over DDS), bending on the hydrogel preset (N = 80 by default):
+Every run but the floor's is the full system started exactly as `soft-arm launch` starts it
+(soft_arm.launcher: recorder, reference node, one controller process per segment, simulator,
+each a separate process over DDS), bending on the hydrogel preset (N = 80 by default):
 
 - ``lockstep_steps_per_s``: lockstep throughput with the recorder (and, as
   ``lockstep_steps_per_s_no_recorder``, without it), as the simulator reports it from step 0 to
@@ -10,13 +10,22 @@ process over DDS), bending on the hydrogel preset (N = 80 by default):
 - ``realtime_deadline_miss_percent``: real-time mode at dt = 0.01 s for 60 s of sim time: the
   simulator's deadline misses (ticks late by more than half a period or steps slower than dt,
   from its final status line) per tick, in %.
+- ``dds_floor_steps_per_s`` (and ``dds_floor_steps_per_s_no_recorder``): the same processes,
+  topics, messages, QoS and lockstep handshake with no physics and no law (soft_arm.floor: a
+  twin driver, eight twin controllers that echo, a twin recorder that acknowledges and writes
+  nothing), as many steps as the lockstep runs, with the load average before and after;
+  ``lockstep_floor_ratio`` (and ``lockstep_floor_ratio_no_recorder``): the real system's rate
+  over the floor's, from the runs of the same benchmark (each floor run just before its
+  counterpart, so both see about the same load).
 - ``soak_rss_growth_mb``: a 20,000-step lockstep run; the resident set (VmRSS of
   /proc/<pid>/status) of every process after warm-up and at the end (the last sample, every
   0.2 s, while every process is still up: within one progress period, 0.5 s, of the last step);
   growth per process and the largest (MB = 2**20 bytes).
 
-``quick=True`` shortens every run (a smoke run: the figures are rough) and takes the
-with-recorder lockstep figure from the soak run (three launches instead of four).
+``only`` picks the runs among PARTS: "floor", "lockstep", "realtime", "soak" (the default: all
+but "floor", which `soft-arm bench` asks for). ``quick=True`` shortens every run (a smoke run:
+the figures are rough) and takes the with-recorder lockstep figure from the soak run (three
+launches instead of four).
 """
 from __future__ import annotations
 
@@ -142,6 +151,38 @@ def lockstep_figures(steps: int, record: bool, root: Path) -> dict:
             "load_average_before": load_before, "load_average_after": load_average()}
 
 
+def floor_figures(steps: int, record: bool, root: Path) -> dict:
+    """The DDS floor's lockstep rate (soft_arm.floor), as its twin driver measures it: from
+    step 0 to the recorder holding the last sample (start-up excluded), as the simulator."""
+    from .floor.run import FloorSettings, run_floor
+
+    load_before = load_average()
+    result = run_floor(FloorSettings(steps=steps, record=record, domain_id=_domain_id(),
+                                     out=root / ("floor" if record else "floor_norec")))
+    driver = result.driver or {}
+    bad = {n: c for n, c in result.exit_codes.items() if c != 0}
+    if result.driver_code != 0 or driver.get("steps_per_s") is None or bad:
+        raise RuntimeError(f"floor run: failed (exit codes {bad or result.exit_codes}; "
+                           f"{driver.get('error', 'no result')}; logs in {result.logs})")
+    return {"value": driver["steps_per_s"], "steps": driver["steps"], "wall_s": driver["wall_s"],
+            "recorder": record, "recorder_stalls": driver["recorder_stalls"],
+            "load_average_before": load_before, "load_average_after": load_average()}
+
+
+def floor_ratios(figures: dict) -> dict:
+    """``lockstep_floor_ratio[_no_recorder]``: real lockstep rate over the floor's, where both
+    were measured."""
+    out = {}
+    for suffix in ("", "_no_recorder"):
+        real, floor = (figures.get(f"{name}{suffix}") for name in ("lockstep_steps_per_s",
+                                                                   "dds_floor_steps_per_s"))
+        if real is not None and floor is not None:
+            out[f"lockstep_floor_ratio{suffix}"] = {
+                "value": real["value"] / floor["value"], "lockstep_steps_per_s": real["value"],
+                "dds_floor_steps_per_s": floor["value"]}
+    return out
+
+
 def realtime_figures(sim_seconds: float, root: Path) -> dict:
     load_before = load_average()
     result = Launch(_settings(root / "realtime", duration=sim_seconds, dt=REALTIME_DT_S,
@@ -175,36 +216,50 @@ def soak_figures(steps: int, warmup_step: int, root: Path) -> dict:
             "load_average_before": load_before, "load_average_after": load_average()}
 
 
+PARTS = ("floor", "lockstep", "realtime", "soak")
+
+
 def run_system_benchmarks(quick: bool = False, only: tuple[str, ...] | None = None) -> dict:
     """The distributed-system figures (see the module docstring) as a dict of
     ``{name: {"value": ..., details}}``; prints each as it is measured. ``only`` picks a subset
-    of ("lockstep", "realtime", "soak"). Raises RuntimeError when a run fails."""
+    of PARTS (default: "lockstep", "realtime", "soak"). With both "floor" and "lockstep" the
+    runs alternate, floor then real, with the recorder and then without, and the ratios
+    follow. Raises RuntimeError when a run fails."""
     cfg = QUICK if quick else FULL
     parts = only or ("lockstep", "realtime", "soak")
     figures: dict = {}
     root = Path(tempfile.mkdtemp(prefix="soft_arm_system_bench_"))
+
+    def measure(name: str, run) -> None:
+        figures[name] = run()
+        _show(name, figures[name])
+
     try:
         if "soak" in parts:
-            figures["soak_rss_growth_mb"] = soak_figures(cfg["soak_steps"], cfg["soak_warmup"], root)
-            _show("soak_rss_growth_mb", figures["soak_rss_growth_mb"])
-        if "lockstep" in parts:
+            measure("soak_rss_growth_mb",
+                    lambda: soak_figures(cfg["soak_steps"], cfg["soak_warmup"], root))
+        for record, suffix in ((True, ""), (False, "_no_recorder")):
+            if "floor" in parts:
+                measure(f"dds_floor_steps_per_s{suffix}",
+                        lambda: floor_figures(cfg["lockstep_steps"], record, root))
+            if "lockstep" not in parts:
+                continue
             soak = figures.get("soak_rss_growth_mb")
-            if quick and soak is not None:
+            if record and quick and soak is not None:
                 # a smoke run: the soak is a lockstep run with the recorder; spare a launch
-                figures["lockstep_steps_per_s"] = {
+                measure("lockstep_steps_per_s", lambda: {
                     "value": soak["steps_per_s"], "steps": soak["steps"], "wall_s": soak["wall_s"],
                     "recorder": True, "from": "soak run",
                     "load_average_before": soak["load_average_before"],
-                    "load_average_after": soak["load_average_after"]}
+                    "load_average_after": soak["load_average_after"]})
             else:
-                figures["lockstep_steps_per_s"] = lockstep_figures(cfg["lockstep_steps"], True, root)
-            _show("lockstep_steps_per_s", figures["lockstep_steps_per_s"])
-            figures["lockstep_steps_per_s_no_recorder"] = lockstep_figures(
-                cfg["lockstep_steps"], False, root)
-            _show("lockstep_steps_per_s_no_recorder", figures["lockstep_steps_per_s_no_recorder"])
+                measure(f"lockstep_steps_per_s{suffix}",
+                        lambda: lockstep_figures(cfg["lockstep_steps"], record, root))
+        for name, fig in floor_ratios(figures).items():
+            measure(name, lambda: fig)
         if "realtime" in parts:
-            figures["realtime_deadline_miss_percent"] = realtime_figures(cfg["realtime_s"], root)
-            _show("realtime_deadline_miss_percent", figures["realtime_deadline_miss_percent"])
+            measure("realtime_deadline_miss_percent",
+                    lambda: realtime_figures(cfg["realtime_s"], root))
     finally:
         shutil.rmtree(root, ignore_errors=True)
     return figures
@@ -221,6 +276,6 @@ if __name__ == "__main__":
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--only", nargs="*", choices=("lockstep", "realtime", "soak"), default=None)
+    p.add_argument("--only", nargs="*", choices=PARTS, default=None)
     a = p.parse_args()
     print(json.dumps(run_system_benchmarks(a.quick, tuple(a.only) if a.only else None), indent=2))

@@ -46,9 +46,10 @@ from arm_interface.ros_params import (
     EXIT_CONFIG,
     DriverWatch,
     StopSignal,
-    leased_qos,
+    close_node,
     declare_typed,
     exit_on_config_error,
+    leased_qos,
 )
 from arm_interface.ros_wire import qos_profile
 from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
@@ -301,8 +302,8 @@ def spin_until_signal(node: "RecorderNode", stop: StopSignal, drain_s: float = 1
                 node.next_diagnostics = now + 1.0
                 node.publish_diagnostics()
             if node.driver.check():
-                print("[recorder] the driver is gone: closing the bag", file=sys.stderr,
-                      flush=True)
+                print(f"[recorder] the driver is gone ({node.driver.reason}): closing the bag",
+                      file=sys.stderr, flush=True)
                 break
         deadline = time.monotonic() + drain_s
         last, quiet_since = node.bag.message_count, time.monotonic()
@@ -340,12 +341,7 @@ def main(args: list[str] | None = None) -> None:
     finally:
         stop.block()
         node.close()
-        try:
-            node.destroy_node()
-            rclpy.try_shutdown()
-        except KeyboardInterrupt:
-            pass
-        stop.block()
+        close_node(node, stop)  # spin_until_signal's executor has let go of the node
     if node.write_error is not None:
         print(f"recorder: error: {node.write_error}", file=sys.stderr, flush=True)
         sys.exit(1)

@@ -79,7 +79,6 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -122,7 +121,8 @@ MODES = ("lockstep", "realtime")
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 #: s after every subscriber matched that the recorder's acknowledgement publisher is waited for
 ACK_DISCOVERY_S = 2.0
-#: s the recorder's liveliness may stay lapsed (stopped, not dead) before the run stops
+#: s without an acknowledgement (the recorder repeats its newest every 0.25 s) before the
+#: recorder is taken for gone and the run stops (a stall of a second or two comes back)
 RECORDER_LAPSE_S = 5.0
 
 
@@ -232,15 +232,13 @@ class SimulatorNode(SimulatorReporting, Node):
         self.recorder = "recorder" if "recorder" in self.wait.observers else None
         self.record_ack_ns = -1
         self.record_lag_max = 0
-        self.recorder_alive_seen = False
-        self.recorder_lapsed_since: float | None = None
+        self.last_ack_wall: float | None = None  # perf_counter of the newest acknowledgement
         self.ack_sub = None
         if self.recorder is not None:
             self.ack_sub = self.create_subscription(
                 Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX, self._on_record_ack,
-                leased_qos(), event_callbacks=SubscriptionEventCallbacks(
-                    liveliness=self._on_recorder_liveliness))
-        self.alive_pub = advertise_driver(self, ns)  # the other nodes watch its liveliness
+                leased_qos())
+        self.heartbeat = advertise_driver(self, ns)  # the other nodes watch it (DriverWatch)
         self.state_msgs = {k: JointState() for k in self.segments}
         self.clock_msg = Clock()
         self._init_visualization()
@@ -487,17 +485,8 @@ class SimulatorNode(SimulatorReporting, Node):
         self.blocked_since = None
         self._finish_run(wallclock.perf_counter())
 
-    def _on_recorder_liveliness(self, info) -> None:
-        """The ack writer's 1 s lease lapsed (its process died, or is stopped): if it stays
-        lapsed for RECORDER_LAPSE_S the recorder is taken for gone (a stall of a second or two
-        comes back; SIGKILL never does, and the graph would take ~20 s to say so)."""
-        if info.alive_count > 0:
-            self.recorder_alive_seen = True
-            self.recorder_lapsed_since = None
-        elif self.recorder_alive_seen and self.recorder_lapsed_since is None:
-            self.recorder_lapsed_since = wallclock.perf_counter()
-
     def _on_record_ack(self, msg: Int64) -> None:
+        self.last_ack_wall = wallclock.perf_counter()
         if msg.data <= self.record_ack_ns:
             return
         self.record_ack_ns = int(msg.data)
@@ -515,6 +504,7 @@ class SimulatorNode(SimulatorReporting, Node):
         self.t_ns = wire.seconds_to_nanoseconds(t)
         time_msg(t, self.clock_msg.clock)
         self.clock_pub.publish(self.clock_msg)
+        self.heartbeat.beat()
         strain, rate = self.sim.strains, self.sim.strain_rates
         for k in self.segments:
             self.answered[k] = False
@@ -700,8 +690,8 @@ class SimulatorNode(SimulatorReporting, Node):
         """Every 0.5 s of the run: the recorder still there (else stop: nothing would be
         recorded), and foreign publishers on the command topics (reported)."""
         if self.recorder is not None and (
-                (self.recorder_lapsed_since is not None and wallclock.perf_counter()
-                 - self.recorder_lapsed_since > RECORDER_LAPSE_S)
+                (self.last_ack_wall is not None and wallclock.perf_counter()
+                 - self.last_ack_wall > RECORDER_LAPSE_S)
                 or self.ack_sub.get_publisher_count() < 1
                 or any(p.get_subscription_count() < 1 for p in self.state_pubs.values())):
             self._fail("the recorder (a required node) is gone: stopping, the run would go "
@@ -837,15 +827,13 @@ class SimulatorNode(SimulatorReporting, Node):
 def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
-    from arm_interface.ros_params import StopSignal
-
-    from arm_interface.ros_params import die_with_parent
+    from arm_interface.ros_params import StopSignal, close_node, die_with_parent
 
     die_with_parent()
     rclpy.init(args=sys.argv if argv is None else argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal()
-    node = None
+    node = executor = None
     code = EXIT_OK
     try:
         try:
@@ -855,7 +843,7 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
             return EXIT_RUN_FAILED
         executor = exit_on_config_error("simulator", lambda: make_executor(node))
-        spin_until(executor, node.done, stop=stop)
+        spin_until(executor, node.done, stop=stop, between=node.heartbeat.beat)
         if not node.done.done():
             node.stop_requested(stop.signal_name or "shutdown")
         code = int(node.done.result())
@@ -867,14 +855,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simulator: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         code = EXIT_STARTUP_FAILED if node is None else EXIT_RUN_FAILED
     finally:
-        stop.block()
-        try:
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
-        except KeyboardInterrupt:  # a signal in the window before block() took over
-            pass
-        stop.block()
+        close_node(node, stop, executor)
     return code
 
 

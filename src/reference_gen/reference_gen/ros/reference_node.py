@@ -39,6 +39,7 @@ from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
     DriverWatch,
     StopSignal,
+    close_node,
     declare_typed,
     exit_on_config_error,
     make_executor,
@@ -133,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=sys.argv if argv is None else argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal()
-    node = None
+    node = executor = None
     try:
         node = exit_on_config_error("reference", ReferenceNode)
         executor = exit_on_config_error("reference", lambda: make_executor(node))
@@ -143,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
             if node.get_clock().now().nanoseconds > 0:  # sim time runs: the driver is ours
                 node.driver.arm()
             if node.driver.check() and not gone.done():
-                print("reference: the driver is gone: exiting", file=sys.stderr, flush=True)
+                print(f"reference: the driver is gone ({node.driver.reason}): exiting", file=sys.stderr,
+                      flush=True)
                 gone.set_result(True)
 
         spin_until(executor, gone, between=watch, stop=stop)
@@ -153,14 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"reference: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         return 1
     finally:
-        stop.block()
-        try:
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
-        except KeyboardInterrupt:  # a signal in the window before block() took over
-            pass
-        stop.block()
+        close_node(node, stop, executor)
     return 0
 
 

@@ -55,6 +55,7 @@ from arm_interface.ros_params import (
     DriverWatch,
     StopSignal,
     arm_from_parameters,
+    close_node,
     declare_arm_parameters,
     declare_typed,
     exit_on_config_error,
@@ -351,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=sys.argv if argv is None else argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal()
-    node = None
+    node = executor = None
     code = 0
     try:
         name = exit_on_config_error("segment_controller",
@@ -362,8 +363,8 @@ def main(argv: list[str] | None = None) -> int:
 
         def watch() -> None:
             if node.driver.check() and not gone.done():
-                print(f"{node.get_name()}: the driver is gone: exiting", file=sys.stderr,
-                      flush=True)
+                print(f"{node.get_name()}: the driver is gone ({node.driver.reason}): exiting",
+                      file=sys.stderr, flush=True)
                 gone.set_result(True)
 
         if spin_until(executor, node.reference_received, between=watch, stop=stop):
@@ -376,14 +377,7 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
         code = 1
     finally:
-        stop.block()
-        try:
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
-        except KeyboardInterrupt:  # a signal in the window before block() took over
-            pass
-        stop.block()
+        close_node(node, stop, executor)
     return code
 
 

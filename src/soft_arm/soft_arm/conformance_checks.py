@@ -1,0 +1,370 @@
+"""The checks of `soft-arm conformance` (soft_arm.conformance runs the driver and plays the
+controllers and the recorder; this module judges what was received). Imports no ROS.
+
+State names (docs/hardware_driver.md section 2): a state is a list of *channels*, 6 names each,
+``"<c>/vx" "<c>/vy" "<c>/vz" "<c>/ux" "<c>/uy" "<c>/uz"`` in this order, where ``<c>`` is ``j``
+(a point: node j) or ``first-last`` (first < last: the mean over nodes first..last), channels in
+increasing node order, not overlapping, within the segment's own nodes. Full sensing is every
+node of the segment as a point; sparse sensing any other such list; a state with no names, no
+positions and no velocities is a *gap* (a lockstep sample the sensor lost). ``velocity`` is
+one rate per name or empty (the driver measures no rates).
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from arm_interface import wire
+
+CHECKS: tuple[tuple[str, str], ...] = (
+    ("driver_starts", "the driver advertises every segment's state topic"),
+    ("state_topics", "state topics: sensor_msgs/JointState, reliable, volatile"),
+    ("command_topics", "the driver subscribes to every command topic (JointState, QoS-compatible)"),
+    ("waits_for_subscribers", "no state lost before the controllers and the recorder match: first stamp 0"),
+    ("joint_names", "per channel '<j>/c' or '<first>-<last>/c', c = vx vy vz ux uy uz in order; channels "
+                    "in node order within the segment (full or sparse sensing), or none (a gap)"),
+    ("stamps", "stamps 0, dt, 2 dt, ... on every segment, no gap, no repeat"),
+    ("values_finite", "position: one per name, velocity: one per name or empty (no rates); finite"),
+    ("clock", "/clock published, non-decreasing, consistent with the state stamps"),
+    ("lockstep", "the next state never comes before every segment answered (one answer 0.3 s late)"),
+    ("bad_commands_survive", "NaN / wrong length / unknown names / stale stamp: the driver keeps stepping"),
+    ("bad_commands_counted", "the rejected commands are counted on /diagnostics"),
+    ("failed_segment", "a segment that stops answering: bounded wait, then the driver keeps stepping"),
+    ("failed_segment_reported", "the silent segment is reported failed on /diagnostics (level WARN)"),
+    ("diagnostics", "/diagnostics: a driver status with step, failed_segments, command_timeouts, rejected_commands"),
+    ("shutdown", "the driver is still running at the end and exits within 10 s of SIGINT"),
+)
+
+DELAY_STEP = 2
+DELAY_S = 0.3
+SILENT_SEGMENT = 3
+BAD_SEGMENTS = (1, 2)
+BAD_KINDS = ("nan", "wrong_length", "unknown_names", "stale")
+STAMP_TOLERANCE_NS = 1000  #: 1 us: stamps are integer ns of i * dt
+
+@dataclass(frozen=True)
+class CheckResult:
+    name: str
+    passed: bool
+    reason: str
+
+
+@dataclass
+class ConformanceReport:
+    """Outcome of one conformance run: one CheckResult per entry of CHECKS, in order."""
+
+    driver: str
+    arm: str
+    checks: list[CheckResult] = field(default_factory=list)
+    steps_seen: int = 0  #: states (of segment 1) received
+    wall_time_s: float = 0.0
+    driver_log: str = ""  #: tail of the driver's stderr
+    log_dir: str = ""  #: the driver's stdout/stderr files (kept when a check failed)
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.checks) and all(c.passed for c in self.checks)
+
+    @property
+    def failed(self) -> list[CheckResult]:
+        return [c for c in self.checks if not c.passed]
+
+    def check(self, name: str) -> CheckResult:
+        for c in self.checks:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def table(self) -> str:
+        width = max(len(n) for n, _ in CHECKS)
+        lines = [f"conformance of: {self.driver}  (arm {self.arm}, {self.steps_seen} steps, "
+                 f"{self.wall_time_s:.1f} s)", f"{'check':<{width}}  result  reason", "-" * (width + 60)]
+        for c in self.checks:
+            lines.append(f"{c.name:<{width}}  {'PASS' if c.passed else 'FAIL':<6}  {c.reason}")
+        n_fail = len(self.failed)
+        lines.append(f"{len(self.checks) - n_fail}/{len(self.checks)} checks passed")
+        return "\n".join(lines)
+
+
+#: keys every driver status on /diagnostics carries (docs/hardware_driver.md)
+DIAGNOSTIC_KEYS = ("step", "failed_segments", "command_timeouts", "rejected_commands")
+
+
+def driver_statuses(h):
+    """(wall time, DiagnosticStatus, {key: value}) of every status carrying the driver keys."""
+    with h.lock:
+        items = [(w, st) for w, arr in h.diagnostics for st in arr.status]
+    out = []
+    for w, st in items:
+        values = {kv.key: kv.value for kv in st.values}
+        if "failed_segments" in values:  # per-segment statuses (optional) carry "failed" instead
+            out.append((w, st, values))
+    return out
+
+
+def _segment_list(text: str) -> set[int]:
+    return {int(x) for x in re.findall(r"[0-9]+", text or "")}
+
+
+def reported_failed(h) -> str | None:
+    """The status that reports SILENT_SEGMENT failed (level >= WARN), as text, or None: the
+    driver status's failed_segments / command_timeouts, or a per-segment status
+    ``.../segment_<k>`` with failed = true."""
+    pat = re.compile(rf"segment_{SILENT_SEGMENT}$")
+    with h.lock:
+        items = [st for _, arr in h.diagnostics for st in arr.status]
+    for st in items:
+        v = {kv.key: kv.value for kv in st.values}
+        if pat.search(st.name) and _level(st) >= 1 and str(v.get("failed", "")).lower() in ("true", "1"):
+            return f"{st.name!r} level {_level(st)}: failed={v['failed']!r}"
+    for _, st, v in driver_statuses(h):
+        if _level(st) >= 1 and SILENT_SEGMENT in _segment_list(v.get("failed_segments", "")):
+            return (f"{st.name!r} level {_level(st)}: failed_segments={v.get('failed_segments', '')!r}, "
+                    f"command_timeouts={v.get('command_timeouts', '')!r}")
+    return None
+
+
+def rejections(h) -> tuple[float, float]:
+    """Highest (rejected_commands, late_commands) reported."""
+    rej = late = 0.0
+    for _, _, v in driver_statuses(h):
+        rej = max(rej, _number(v.get("rejected_commands", "")) or 0.0)
+        late = max(late, _number(v.get("late_commands", "")) or 0.0)
+    return rej, late
+
+
+def _level(st) -> int:
+    lv = st.level
+    return int.from_bytes(lv, "little") if isinstance(lv, (bytes, bytearray)) else int(lv)
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok, results) -> None:
+    """Fill ``results`` (check name -> (passed, one-line reason)) from what the harness ``h``
+    (soft_arm.conformance's controllers and recorder) received from the driver ``proc``."""
+    dt_ns = h.dt_ns
+    with h.lock:
+        states = {k: list(v) for k, v in h.states.items()}
+        clock = list(h.clock)
+        sent = dict(h.sent)
+        recorder_first = dict(h.recorder_first_stamp)
+    alive = proc.poll() is None
+
+    # waits_for_subscribers
+    first = {k: (v[0].stamp if v else None) for k, v in states.items()}
+    lost = {k: s for k, s in first.items() if s != 0}
+    rec_lost = {k: recorder_first.get(k) for k in h.segments if recorder_first.get(k) != 0}
+    if lost:
+        results["waits_for_subscribers"] = (False, "first state stamps (ns) not 0: " + ", ".join(
+            f"segment {k}: {s}" for k, s in list(lost.items())[:4]))
+    elif rec_lost:
+        results["waits_for_subscribers"] = (False, "the recorder (matched last) missed the first states: " + ", ".join(
+            f"segment {k}: first {s}" for k, s in list(rec_lost.items())[:4]))
+    else:
+        results["waits_for_subscribers"] = (True, "every controller and the recorder got the state at t = 0")
+
+    # joint_names, values_finite
+    _check_names_and_values(h, states, results)
+
+    # stamps: 0, dt, 2dt ... (nanosecond grid of round(i * dt * 1e9), 1 us tolerance)
+    bad = []
+    for k, v in states.items():
+        st = np.array([s.stamp for s in v], dtype=np.int64)
+        if st.size == 0:
+            bad.append(f"segment {k}: no state")
+            continue
+        idx = np.arange(st.size) + int(round(st[0] / dt_ns))
+        expect = np.array([wire.seconds_to_nanoseconds(i * desc.dt) for i in idx], dtype=np.int64)
+        off = np.flatnonzero(np.abs(st - expect) > STAMP_TOLERANCE_NS)
+        if off.size:
+            i = off[0]
+            bad.append(f"segment {k}: state #{i} stamped {st[i] / 1e9:.9f} s, expected {expect[i] / 1e9:.9f} s")
+    if not nominal_ok:
+        bad.append(f"stepping stopped before step {steps - 1} (received up to step {h.max_step()})")
+    results["stamps"] = (not bad, "; ".join(bad[:3]) or f"consecutive multiples of dt = {desc.dt:g} s")
+
+    # clock
+    if not clock:
+        results["clock"] = (False, "no /clock message")
+    else:
+        c = np.array(clock, dtype=np.int64)
+        stamps = sorted({s.stamp for v in states.values() for s in v})
+        decreasing = np.flatnonzero(np.diff(c) < 0)
+        cs = np.sort(c)
+        far = []
+        for t in stamps:
+            j = np.searchsorted(cs, t)
+            near = min(abs(int(cs[m]) - t) for m in (j - 1, j) if 0 <= m < cs.size)
+            if near > dt_ns // 2:
+                far.append(t)
+        if decreasing.size:
+            i = decreasing[0]
+            results["clock"] = (False, f"/clock went back from {c[i] / 1e9:g} to {c[i + 1] / 1e9:g} s")
+        elif far:
+            results["clock"] = (False, f"{len(far)} state stamps (first {far[0] / 1e9:g} s) have no /clock "
+                                       f"value within dt/2")
+        else:
+            results["clock"] = (True, f"{c.size} /clock messages cover every state stamp")
+
+    # lockstep: state i+1 (any segment) after the last answer to state i (all segments answered)
+    violations, checked = [], 0
+    for i in range(0, steps - 1):
+        answers = [sent.get((i, k)) for k in h.segments]
+        nxt = [s.wall for v in states.values() for s in v if round(s.stamp / dt_ns) == i + 1]
+        if None in answers or not nxt:
+            continue
+        checked += 1
+        if min(nxt) < max(answers):
+            violations.append(f"step {i + 1} came {1e3 * (max(answers) - min(nxt)):.0f} ms before the last answer to step {i}")
+    if checked == 0:
+        results["lockstep"] = (False, "no complete step observed")
+    else:
+        delayed = sent.get((DELAY_STEP, h.segments[-1]))
+        if violations:
+            results["lockstep"] = (False, "; ".join(violations[:2]))
+        elif delayed is None:
+            results["lockstep"] = (False, f"step {DELAY_STEP} never seen: its late answer could not be tested")
+        else:
+            results["lockstep"] = (True, f"{checked} steps waited for all answers (incl. one {DELAY_S:g} s late)")
+
+    # bad commands
+    bad_step = steps // 2
+    got_after = h.max_step() > bad_step
+    if got_after and (alive or silent_ok):
+        results["bad_commands_survive"] = (True, f"kept stepping after {len(BAD_KINDS)} bad commands at step {bad_step}")
+    else:
+        results["bad_commands_survive"] = (False, f"no state after step {bad_step} (driver "
+                                                  f"{'alive' if alive else f'exited, code {proc.returncode}'})")
+    rej, late = rejections(h)
+    n_bad = len(BAD_SEGMENTS)
+    results["bad_commands_counted"] = (
+        rej >= 3 * n_bad and rej + late >= 4 * n_bad,
+        f"rejected_commands = {rej:g}, late_commands = {late:g} (sent {3 * n_bad} malformed: NaN/Inf, "
+        f"wrong length, unknown names; {n_bad} stale, counted in either)")
+
+    # failed segment: kept stepping, and waited (bounded) before doing so
+    others = [k for k in h.segments if k != SILENT_SEGMENT]
+    ref = states[others[0]]
+    walls = {round(s.stamp / dt_ns): s.wall for s in ref}
+    if not silent_ok:
+        results["failed_segment"] = (False, f"after segment {SILENT_SEGMENT} went silent at step {steps} the driver "
+                                            f"reached step {h.max_step(others)}, not {steps + extra}")
+    elif steps in walls and steps + 1 in walls:
+        gap = walls[steps + 1] - walls[steps]
+        ok = gap >= 0.5 * command_timeout
+        results["failed_segment"] = (ok, f"waited {gap:.2f} s (timeout {command_timeout:g} s) at step {steps}, "
+                                         f"then stepped on to {h.max_step(others)}"
+                                     + ("" if ok else ": it did not wait for the missing answer"))
+    else:
+        results["failed_segment"] = (False, f"steps {steps}, {steps + 1} not both seen")
+    reported = reported_failed(h)
+    results["failed_segment_reported"] = (
+        reported is not None, reported or f"no status with level >= WARN listing segment {SILENT_SEGMENT} in "
+                                          f"failed_segments (or a segment_{SILENT_SEGMENT} status with failed=true)")
+
+    # diagnostics
+    with h.lock:
+        n_diag = len(h.diagnostics)
+    statuses = driver_statuses(h)
+    missing = sorted({k for _, _, v in statuses for k in DIAGNOSTIC_KEYS if k not in v})
+    results["diagnostics"] = (
+        bool(statuses) and not missing,
+        f"{n_diag} DiagnosticArray messages, {len(statuses)} driver statuses"
+        + (f"; keys missing: {missing}" if missing else "") if n_diag else "no /diagnostics message")
+
+
+
+
+_CHANNEL_NAME = re.compile(r"^(0|[1-9][0-9]*)(?:-(0|[1-9][0-9]*))?/([a-z]+)$")
+
+
+def state_layout_problem(names, nodes) -> str:
+    """Why a state's joint names are not a channel list of a segment owning ``nodes`` (sorted
+    global node indices), as one line; '' when they are (full or sparse sensing, or no names at
+    all: a gap). Returns the first problem found."""
+    names = list(names)
+    if not names:
+        return ""
+    if len(names) % 6:
+        return f"{len(names)} names: not 6 per channel"
+    lo, hi = int(nodes[0]), int(nodes[-1])
+    previous = None
+    for i in range(0, len(names), 6):
+        group = [str(n) for n in names[i:i + 6]]
+        m = _CHANNEL_NAME.match(group[0])
+        if m is None:
+            return (f"name {group[0]!r} is not '<node>/<component>' or "
+                    f"'<first>-<last>/<component>'")
+        first = int(m.group(1))
+        last = int(m.group(2)) if m.group(2) is not None else first
+        stem = group[0].split("/")[0]
+        if m.group(2) is not None and last <= first:
+            return (f"channel {stem!r}: the last node must be after the first (a point sensor "
+                    f"at node j is '<j>/vx')")
+        expected = [f"{stem}/{c}" for c in wire.STRAIN_COMPONENTS]
+        if group != expected:
+            return f"channel {stem!r}: names {group}, expected {expected}"
+        if first < lo or last > hi:
+            return f"channel {stem!r} is outside the segment's nodes {lo}..{hi}"
+        if previous is not None and first <= previous[1]:
+            return (f"channel {stem!r} does not start after channel {previous[0]!r} ends "
+                    f"(channels in increasing node order, not overlapping)")
+        previous = (stem, last)
+    return ""
+
+
+def _layout_summary(layouts: dict[int, set[tuple]], nodes: dict[int, tuple]) -> str:
+    """'full sensing' or e.g. 'sparse: segment 1 channels 1-5, 6-10; ...' of the layouts seen."""
+    sparse = {k: v for k, v in layouts.items()
+              if v != {tuple(f"{j}" for j in nodes[k])}}
+    if not sparse:
+        return "full sensing"
+    k = min(sparse)
+    shown = " | ".join(", ".join(layout) for layout in sorted(sparse[k]))
+    return f"sparse sensing on {len(sparse)} segments (segment {k}: {shown})"
+
+
+def _check_names_and_values(h, states: dict, results: dict) -> None:
+    """joint_names and values_finite over every state received (gaps allowed)."""
+    bad_names, bad_values = [], []
+    layouts: dict[int, set[tuple]] = {}
+    gaps = with_rates = 0
+    for k, received in states.items():
+        for s in received:
+            problem = state_layout_problem(s.names, h.nodes[k])
+            if problem:
+                bad_names.append(f"segment {k} at t = {s.stamp / 1e9:g} s: {problem}")
+                break
+            if s.names:
+                layouts.setdefault(k, set()).add(tuple(n.split("/")[0] for n in s.names[::6]))
+            gaps += not s.names
+        for s in received:
+            n = len(s.names)
+            # velocity is optional (a driver without strain rates sends it empty)
+            if s.position.size != n or s.velocity.size not in (0, n):
+                bad_values.append(f"segment {k} at t = {s.stamp / 1e9:g} s: {s.position.size} "
+                                  f"positions, {s.velocity.size} velocities for {n} names")
+                break
+            if not (np.isfinite(s.position).all() and np.isfinite(s.velocity).all()):
+                bad_values.append(f"segment {k} at t = {s.stamp / 1e9:g} s: NaN/Inf")
+                break
+            with_rates += bool(s.velocity.size)
+    n_states = sum(len(v) for v in states.values())
+    if not n_states:
+        results["joint_names"] = results["values_finite"] = (False, "no state received")
+        return
+    gap_text = f", {gaps} gaps" if gaps else ""
+    results["joint_names"] = (not bad_names, "; ".join(bad_names[:3]) or (
+        f"{n_states} states checked: {_layout_summary(layouts, h.nodes)}{gap_text}"))
+    rates = "with rates" if with_rates == n_states - gaps else (
+        "no rates" if not with_rates else f"rates in {with_rates} of {n_states - gaps}")
+    results["values_finite"] = (not bad_values, "; ".join(bad_values[:3]) or (
+        f"{n_states} states finite ({rates})"))

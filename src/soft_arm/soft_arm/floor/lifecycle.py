@@ -1,0 +1,54 @@
+"""How a twin process starts, spins and ends: as the real nodes do (arm_interface.ros_params:
+die with the launcher, a clean stop on SIGINT/SIGTERM, configuration errors in one line, the
+node's executor from ``make_executor``, teardown with ``close_node``), and what it tells its
+runner: one line ``floor-result {json}`` on stdout when it ends (soft_arm.floor.run reads it).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from typing import Callable
+
+RESULT_PREFIX = "floor-result "
+
+
+def say_result(result: dict) -> None:
+    """The process's result line (its counts), on stdout."""
+    print(RESULT_PREFIX + json.dumps(result, sort_keys=True), flush=True)
+
+
+def parse_result(text: str) -> dict | None:
+    """The last result line in a process's output, or None."""
+    for line in reversed(text.splitlines()):
+        if line.startswith(RESULT_PREFIX):
+            return json.loads(line[len(RESULT_PREFIX):])
+    return None
+
+
+def run_node(prog: str, build: Callable, spin: Callable) -> int:
+    """``build()`` the node (a configuration error: one line, exit 2), give it its executor,
+    ``spin(executor, node, stop)`` -> exit status; then tear down. Any other failure: exit 1."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
+    from arm_interface.ros_params import (StopSignal, close_node, die_with_parent,
+                                          exit_on_config_error, make_executor)
+
+    die_with_parent()
+    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignal()
+    node = executor = None
+    code = 0
+    try:
+        node = exit_on_config_error(prog, build)
+        executor = exit_on_config_error(prog, lambda: make_executor(node))
+        code = int(spin(executor, node, stop))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # noqa: BLE001 - one line, a non-zero exit
+        print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        close_node(node, stop, executor)
+    return code
