@@ -39,8 +39,13 @@ def segment_key(run_key: str, k: int) -> bytes:
 
 def tag(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes) -> str:
     """``hmac-sha256:<hex>`` over the stamp (int64 ns), the names and the value bytes."""
+    return tag_bytes(key, stamp_ns, "\n".join(names).encode(), values)
+
+
+def tag_bytes(key: bytes, stamp_ns: int, names_bytes: bytes, values: bytes) -> str:
+    """``tag`` with the names already joined by newlines and encoded (a node's constant)."""
     mac = hmac.new(key, struct.pack("<q", int(stamp_ns)), hashlib.sha256)
-    mac.update("\n".join(names).encode())
+    mac.update(names_bytes)
     mac.update(bytes(values))
     return PREFIX + mac.hexdigest()
 
@@ -48,3 +53,9 @@ def tag(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes) -> str:
 def verify(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes, text: str) -> bool:
     """Whether ``text`` is the tag of this message under ``key`` (constant-time compare)."""
     return hmac.compare_digest(tag(key, stamp_ns, names, values), str(text))
+
+
+def verify_bytes(key: bytes, stamp_ns: int, names_bytes: bytes, values: bytes,
+                 text: str) -> bool:
+    """``verify`` with the names already joined and encoded."""
+    return hmac.compare_digest(tag_bytes(key, stamp_ns, names_bytes, values), str(text))

@@ -7,10 +7,12 @@ import json
 import time as wallclock
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, Pose, PoseArray
+from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from arm_interface import wire
+from arm_interface.cdr import PoseArrayEncoder
 from arm_interface.ros_wire import time_msg
 
 REJECTION_KINDS = ("auth", "length", "names", "nonfinite", "stamp")
@@ -152,10 +154,7 @@ class SimulatorReporting:
     # ---- visualization -----------------------------------------------------------------------
     def _init_visualization(self) -> None:
         n = self.arm.n_nodes
-        self.backbone_msg = PoseArray()
-        self.backbone_msg.header.frame_id = self.frame_id
-        self.poses = [Pose() for _ in range(n + 1)]
-        self.backbone_msg.poses = self.poses
+        self.backbone_encoder = PoseArrayEncoder(n + 1, self.frame_id)
         self.boundaries = [0] + [int(self.rows[k][-1]) for k in self.segments]
         line = Marker(ns="backbone", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
         line.header.frame_id = self.frame_id
@@ -175,15 +174,11 @@ class SimulatorReporting:
         self.markers_msg = MarkerArray(markers=[line, spheres])
 
     def _publish_backbone(self, t: float) -> None:
-        """Every node's pose (position and orientation), every sample."""
-        p = self.sim.positions.tolist()
-        q = self.sim.quaternions.tolist()  # (w, x, y, z)
-        for pose, (x, y, z), (qw, qx, qy, qz) in zip(self.poses, p, q):
-            pose.position.x, pose.position.y, pose.position.z = x, y, z
-            o = pose.orientation
-            o.w, o.x, o.y, o.z = qw, qx, qy, qz
-        time_msg(t, self.backbone_msg.header.stamp)
-        self.backbone_pub.publish(self.backbone_msg)
+        """Every node's pose (position and orientation), every sample (as bytes: 81 Pose
+        objects converted field by field cost more than the rod step)."""
+        sec, nanosec = wire.split_nanoseconds(wire.seconds_to_nanoseconds(t))
+        self.backbone_pub.publish(self.backbone_encoder.encode(
+            sec, nanosec, self.sim.positions, self.sim.quaternions))  # quaternions (w, x, y, z)
 
     def _publish_markers(self, t: float) -> None:
         p = self.sim.positions.tolist()

@@ -88,6 +88,7 @@ from std_msgs.msg import Int64, String
 from visualization_msgs.msg import MarkerArray
 
 from arm_interface import command_auth, wire
+from arm_interface.cdr import CdrError
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
     advertise_driver,
@@ -100,8 +101,9 @@ from arm_interface.ros_params import (
     make_executor,
     spin_until,
 )
-from arm_interface.ros_wire import (WireError, pack_measurement, pack_state, qos_profile, stamp_ns,
-                                    time_msg, unpack_command)
+from arm_interface.ros_wire import (WireError, pack_measurement, qos_profile, stamp_ns, time_msg,
+                                    unpack_command)
+from arm_interface.wire_bytes import SegmentReader, SegmentStateWriter
 from cosserat_sim.actuators import ActuatorModel, ActuatorSettings
 from cosserat_sim.errors import SolverError
 from cosserat_sim.sensors import SensorModel, SensorSettings
@@ -227,7 +229,8 @@ class SimulatorNode(SimulatorReporting, Node):
         for k in self.segments:
             self.command_subs[k] = self.create_subscription(
                 JointState, wire.command_topic(k, ns),
-                (lambda msg, k=k: self._on_command(k, msg)), qos_profile("command"))
+                (lambda data, k=k: self._on_command_bytes(k, data)), qos_profile("command"),
+                raw=True)
         # the recorder's acknowledgements (lockstep back-pressure, DESIGN.md section 6)
         self.recorder = "recorder" if "recorder" in self.wait.observers else None
         self.record_ack_ns = -1
@@ -239,7 +242,12 @@ class SimulatorNode(SimulatorReporting, Node):
                 Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX, self._on_record_ack,
                 leased_qos())
         self.heartbeat = advertise_driver(self, ns)  # the other nodes watch it (DriverWatch)
-        self.state_msgs = {k: JointState() for k in self.segments}
+        self.state_msgs = {k: JointState() for k in self.segments}  # sensor-model states
+        # the hot path: states and commands as bytes (arm_interface.wire_bytes)
+        self.state_writers = {k: SegmentStateWriter(self.node_tuples[k], self.keys is not None)
+                              for k in self.segments}
+        self.command_readers = {k: SegmentReader(self.node_tuples[k], "command")
+                                for k in self.segments}
         self.clock_msg = Clock()
         self._init_visualization()
 
@@ -516,15 +524,17 @@ class SimulatorNode(SimulatorReporting, Node):
         for k in self.segments:
             rows = self.rows[k]
             if measured is None:
-                msg = pack_state(self.state_msgs[k], t, self.node_tuples[k], strain[rows],
-                                 rate[rows])
-            elif measured[k - 1] is None and self.mode == "realtime":
+                self.state_pubs[k].publish(self.state_writers[k].encode(
+                    self.t_ns, strain[rows], rate[rows],
+                    None if self.keys is None else self.keys[k]))
+                continue
+            if measured[k - 1] is None and self.mode == "realtime":
                 continue  # a dropped sample: nothing arrives
-            else:  # a dropped sample in lockstep: a gap (stamp, no channels), still answered
-                m = measured[k - 1]
-                msg = pack_measurement(self.state_msgs[k], t, () if m is None else m.spans,
-                                       None if m is None else m.strain,
-                                       None if m is None else m.rate)
+            # (a dropped sample in lockstep: a gap, the stamp and no channels, still answered)
+            m = measured[k - 1]
+            msg = pack_measurement(self.state_msgs[k], t, () if m is None else m.spans,
+                                   None if m is None else m.strain,
+                                   None if m is None else m.rate)
             if self.keys is not None:
                 msg.header.frame_id = command_auth.tag(
                     self.keys[k], self.t_ns, msg.name,
@@ -562,11 +572,36 @@ class SimulatorNode(SimulatorReporting, Node):
         i = int(round(t_ns / 1e9 / self.dt))
         return i >= 0 and wire.seconds_to_nanoseconds(i * self.dt) == t_ns
 
-    def _on_command(self, k: int, msg: JointState) -> None:
+    def _check_command_bytes(self, k: int, data: bytes
+                             ) -> tuple[int, np.ndarray | None, str, str]:
+        """(stamp ns, actuation (n, 6) or None, kind, reason) of a command's bytes: the expected
+        layout is read from numpy views; any other message goes through _check_command."""
+        try:
+            fast = self.command_readers[k].read(data)
+        except CdrError:
+            fast = None
+        if fast is None:
+            from rclpy.serialization import deserialize_message
+
+            try:
+                msg = deserialize_message(data, JointState)
+            except Exception as exc:  # noqa: BLE001 - bytes no JointState: a rejected command
+                return -1, None, "names", f"not a JointState ({type(exc).__name__}: {exc})"
+            return (stamp_ns(msg), *self._check_command(k, msg))
+        view, actuation = fast
+        if self.keys is not None and not self.command_readers[k].tagged_by(self.keys[k], view):
+            return (view.stamp_ns, None, "auth",
+                    "not tagged with segment k's key (not its matched controller)")
+        bad = np.flatnonzero(~np.isfinite(actuation.reshape(-1)))
+        if bad.size:
+            return (view.stamp_ns, None, "nonfinite",
+                    f"NaN or Inf in effort (flat index {bad[:5].tolist()})")
+        return view.stamp_ns, actuation, "", ""
+
+    def _on_command_bytes(self, k: int, data: bytes) -> None:
         if self.done.done() or self.finishing:
             return  # the run is over: the answer to the last sample is nobody's concern
-        actuation, kind, why = self._check_command(k, msg)
-        t_ns = stamp_ns(msg)
+        t_ns, actuation, kind, why = self._check_command_bytes(k, data)
         if actuation is None:
             self._reject(k, kind, f"{why} (stamp {t_ns / 1e9:.9f} s)")
             return

@@ -39,10 +39,10 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from arm_interface import command_auth, wire
+from arm_interface.cdr import CdrError
 from arm_interface.ros_wire import (
     WireError,
     duration_ns,
-    pack_command,
     qos_profile,
     stamp_ns,
     time_ns,
@@ -62,6 +62,7 @@ from arm_interface.ros_params import (
     make_executor,
     spin_until,
 )
+from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader
 from reference_gen.scenarios import SegmentReference
 from segment_controller.estimation import EstimatorSettings, SegmentEstimator
 from segment_controller.law import LawOptions, SegmentController
@@ -177,7 +178,8 @@ class SegmentControllerNode(Node):
         self.answered = 0
         self.skipped = 0
         self.rejoins = 0  #: law restarts after a gap in the samples (or a start mid-run)
-        self.command_msg = JointState()
+        # the hot path: states read from their bytes, commands published as bytes
+        self.state_reader = SegmentReader(self.nodes, "state")
         self.pub = self.create_publisher(JointState, wire.command_topic(k, ns), qos_profile("command"))
         self.create_subscription(JointTrajectory, wire.reference_topic(k, ns), self._on_reference,
                                  qos_profile("reference"))
@@ -188,6 +190,7 @@ class SegmentControllerNode(Node):
             self.key = bytes.fromhex(key) if key else None
         except ValueError:
             raise ParameterError(command_auth.SEGMENT_KEY_ENV, "expected a hex key") from None
+        self.command_writer = SegmentCommandWriter(self.nodes, tagged=self.key is not None)
         self.rejected_states = 0
         self.no_reference_said = False
         self.driver = DriverWatch(self, wire.state_topic(k, ns), ns)
@@ -254,7 +257,7 @@ class SegmentControllerNode(Node):
         if self.state_subscription is None:
             self.state_subscription = self.create_subscription(
                 JointState, wire.state_topic(self.segment_index, self.params.namespace),
-                self._on_state, qos_profile("state"))
+                self._on_state_bytes, qos_profile("state"), raw=True)
 
     def _lookup(self, t_ns: int) -> SegmentReference | None:
         for trajectory in reversed(self.trajectories):
@@ -280,29 +283,74 @@ class SegmentControllerNode(Node):
         if self.estimator is not None:
             self.estimator.reset()  # its filter state belongs to the samples before the gap
 
+    def _on_state_bytes(self, data: bytes) -> None:
+        """A state's bytes: the expected full layout (every node, with rates) is read from numpy
+        views; anything else (sparse or rate-less sensing, gaps, a stranger) is deserialized
+        and goes through _on_state, which names what is wrong."""
+        fast = None
+        if self.estimator is None:
+            try:
+                fast = self.state_reader.read(data)
+            except CdrError:
+                fast = None
+        if fast is None:
+            from rclpy.serialization import deserialize_message
+
+            try:
+                msg = deserialize_message(data, JointState)
+            except Exception as exc:  # noqa: BLE001 - bytes no JointState
+                self.get_logger().error(f"rejected state: not a JointState ({exc})")
+                return
+            self._on_state(msg)
+            return
+        view, strain = fast
+        t_ns = view.stamp_ns
+        if self.key is not None and not self.state_reader.tagged_by(self.key, view):
+            self._untagged_state(t_ns)
+            return
+        if t_ns == self.last_stamp_ns:
+            return  # a repeat: answered already
+        self.driver.arm()
+        rate = view.velocity.reshape(-1, 6)
+        if not (np.isfinite(strain).all() and np.isfinite(rate).all()):
+            self.get_logger().error(f"rejected state at t = {t_ns / 1e9:.6f} s: NaN or Inf")
+            return
+        self._answer(t_ns, strain, rate.copy(), None)
+
+    def _untagged_state(self, t_ns: int) -> None:
+        self.rejected_states += 1
+        self.get_logger().warning(f"dropped a state at t = {t_ns / 1e9:.6f} s not tagged by "
+                                  f"the matched driver ({self.rejected_states} so far)",
+                                  throttle_duration_sec=1.0)
+
     def _on_state(self, msg: JointState) -> None:
         t_ns = stamp_ns(msg)
         if self.key is not None and not command_auth.verify(
                 self.key, t_ns, msg.name, bytes(msg.position) + bytes(msg.velocity),
                 msg.header.frame_id):
-            self.rejected_states += 1
-            self.get_logger().warning(f"dropped a state at t = {t_ns / 1e9:.6f} s not tagged by "
-                                      f"the matched driver ({self.rejected_states} so far)",
-                                      throttle_duration_sec=1.0)
+            self._untagged_state(t_ns)
             return
         if t_ns == self.last_stamp_ns:
             return  # a repeat: answered already
         self.driver.arm()
+        strain = rate = measurement = None
         try:
             if self.estimator is not None:
-                t, measurement = self._measurement(msg)
+                _, measurement = self._measurement(msg)
             else:
-                t, nodes, strain, rate = unpack_state(msg)
+                _, nodes, strain, rate = unpack_state(msg)
                 if nodes != self.nodes:
                     raise WireError(f"state covers nodes {nodes}, this segment owns {self.nodes}")
         except WireError as exc:
             self.get_logger().error(f"rejected state at t = {t_ns / 1e9:.6f} s: {exc}")
             return
+        self._answer(t_ns, strain, rate, measurement)
+
+    def _answer(self, t_ns: int, strain: np.ndarray | None, rate: np.ndarray | None,
+                measurement: "_Measurement | None") -> None:
+        """Run the law on the state stamped ``t_ns`` (ns): strain and rate (n, 6) of every
+        node, or the estimator's ``measurement`` (None: a gap); publish the command."""
+        t = t_ns / 1e9
         now = self._lookup(t_ns)
         nxt = None
         dt_ns = wire.seconds_to_nanoseconds(self.controller.segment.dt)
@@ -332,14 +380,14 @@ class SegmentControllerNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"law failed at t = {t:.6f} s: {exc}")
             return
+        try:
+            # stamped with the state's own stamp (exact nanoseconds): the simulator matches it
+            data = self.command_writer.encode(t_ns, actuation, self.key)
+        except WireError as exc:
+            self.get_logger().error(f"law failed at t = {t:.6f} s: {exc}")
+            return
         self.last_stamp_ns = t_ns
-        # stamped with the state's own stamp (exact nanoseconds) so the simulator can match it
-        pack_command(0.0, self.nodes, actuation, self.command_msg)
-        self.command_msg.header.stamp = msg.header.stamp
-        if self.key is not None:
-            self.command_msg.header.frame_id = command_auth.tag(
-                self.key, t_ns, self.command_msg.name, bytes(self.command_msg.effort))
-        self.pub.publish(self.command_msg)
+        self.pub.publish(data)
         self.answered += 1
 
 

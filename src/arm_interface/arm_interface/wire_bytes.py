@@ -1,0 +1,102 @@
+"""The wire contract's state and command messages as bytes: the hot path of every node.
+
+Same messages as ``arm_interface.ros_wire`` (sensor_msgs/JointState, names ``"<j>/vx"`` ...
+``"<j>/mz"``, stamps in exact nanoseconds, HMAC tags in ``header.frame_id``), built and read
+with ``arm_interface.cdr`` instead of rclpy's per-field conversion. A node publishes the bytes
+(``Publisher.publish(bytes)``) and subscribes with ``raw=True``. Reading is a fast path: a
+message whose names are exactly the expected ones (one vectorized compare) is read from numpy
+views; any other message (another layout, a sparse driver, a rogue) returns None and the caller
+takes ``ros_wire``'s general path, which names what is wrong.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from arm_interface import cdr, command_auth, wire
+
+#: characters of an HMAC tag in header.frame_id
+TAG_LENGTH = len(command_auth.PREFIX) + 64
+
+
+def _split(t_ns: int) -> tuple[int, int]:
+    return wire.split_nanoseconds(int(t_ns))
+
+
+class SegmentStateWriter:
+    """One segment's state bytes: strain (n, 6) ``[vx, vy, vz, ux, uy, uz]`` (1, rad/m) and
+    strain rate (n, 6) (1/s, rad/(m s)) at the stamp ``t_ns`` (ns), tagged with ``key`` when
+    given (then every message must be tagged)."""
+
+    def __init__(self, nodes: Sequence[int], tagged: bool) -> None:
+        names = list(wire.cached_names(tuple(int(j) for j in nodes), wire.STRAIN_COMPONENTS))
+        n = 6 * len(nodes)
+        self.encoder = cdr.JointStateEncoder(names, n, n, 0, TAG_LENGTH if tagged else 0)
+
+    def encode(self, t_ns: int, strain: np.ndarray, rate: np.ndarray,
+               key: bytes | None = None) -> bytes:
+        strain = np.ascontiguousarray(strain, dtype=np.float64)
+        rate = np.ascontiguousarray(rate, dtype=np.float64)
+        if not (np.isfinite(strain).all() and np.isfinite(rate).all()):
+            raise wire.WireError("state contains NaN or Inf")
+        frame_id = "" if key is None else command_auth.tag_bytes(
+            key, t_ns, self.encoder.names_bytes, strain.tobytes() + rate.tobytes())
+        return self.encoder.encode(*_split(t_ns), strain, rate, frame_id=frame_id)
+
+
+class SegmentCommandWriter:
+    """One segment's command bytes: actuation (n, 6) ``[fx, fy, fz, mx, my, mz]`` (N, N m, or per
+    metre for distributed_load) answering the state stamped ``t_ns``."""
+
+    def __init__(self, nodes: Sequence[int], tagged: bool) -> None:
+        names = list(wire.cached_names(tuple(int(j) for j in nodes), wire.ACTUATION_COMPONENTS))
+        self.encoder = cdr.JointStateEncoder(names, 0, 0, 6 * len(nodes),
+                                             TAG_LENGTH if tagged else 0)
+
+    def encode(self, t_ns: int, actuation: np.ndarray, key: bytes | None = None) -> bytes:
+        actuation = np.ascontiguousarray(actuation, dtype=np.float64)
+        if not np.isfinite(actuation).all():
+            raise wire.WireError("actuation contains NaN or Inf")
+        frame_id = "" if key is None else command_auth.tag_bytes(
+            key, t_ns, self.encoder.names_bytes, actuation.tobytes())
+        return self.encoder.encode(*_split(t_ns), effort=actuation, frame_id=frame_id)
+
+
+class SegmentReader:
+    """Reads one segment's states or commands of the expected node layout.
+
+    ``read(data)`` returns ``(view, values)`` for a message with exactly the expected names and
+    array lengths: ``values`` (n, 6) float64 (position for states, effort for commands; copies),
+    plus the velocity (n, 6) for states with rates in ``view.velocity``; None for anything else
+    (the caller then deserializes it and takes the general path). Raises cdr.CdrError on bytes
+    that are no JointState at all."""
+
+    def __init__(self, nodes: Sequence[int], kind: str) -> None:
+        components = {"state": wire.STRAIN_COMPONENTS,
+                      "command": wire.ACTUATION_COMPONENTS}[kind]
+        self.kind = kind
+        self.n = len(nodes)
+        self.names = list(wire.cached_names(tuple(int(j) for j in nodes), components))
+        self.names_bytes = "\n".join(self.names).encode()
+        self.matcher = cdr.NamesMatcher(self.names)
+
+    def read(self, data: bytes) -> tuple[cdr.JointStateView, np.ndarray] | None:
+        view = cdr.decode_joint_state(data)
+        n6 = 6 * self.n
+        if self.kind == "state":
+            ok = view.position.size == n6 and view.velocity.size == n6 and not view.effort.size
+            values = view.position
+        else:
+            ok = view.effort.size == n6 and not view.position.size and not view.velocity.size
+            values = view.effort
+        if not ok or not self.matcher.matches(view.names_raw):
+            return None
+        return view, values.reshape(self.n, 6).copy()
+
+    def tagged_by(self, key: bytes, view: cdr.JointStateView) -> bool:
+        """Whether the view's frame_id is its tag under ``key`` (the values' bytes as sent)."""
+        values = (view.position.tobytes() + view.velocity.tobytes() if self.kind == "state"
+                  else view.effort.tobytes())
+        return command_auth.verify_bytes(key, view.stamp_ns, self.names_bytes, values,
+                                         view.frame_id)
