@@ -230,7 +230,9 @@ def _sensing(series: BagSeries) -> dict:
     return {
         "form": "full" if not series.sparse_states else "sparse",
         "scored": ("per node" if series.full_sensing else
-                   "per sensed channel, against the reference averaged over its nodes"),
+                   "per sensed channel, against the reference averaged over its nodes"
+                   + ("; an error within a channel's nodes is not seen, so this is not the "
+                      "per-node NRMSE" if means else "")),
         "channels_per_segment": {str(k): v for k, v in series.channel_names().items()},
         "channels": len(series.channels),
         "channels_averaging_several_nodes": means,
