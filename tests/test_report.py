@@ -91,7 +91,7 @@ def test_report_command_writes_metrics(tmp_path, capsys):
     assert m["complete"] is True and m["missing"] == []
     assert m["completeness"]["topics"]["/arm/segment_2/state"] == {
         "expected": T, "recorded": T, "missing": 0, "explained_by_zero_actuation_steps": 0,
-        "first_missing_s": None}
+        "explained_by_sensor_drops": 0, "first_missing_s": None}
     assert m["completeness"]["topics"]["/arm/segment_1/command"]["expected"] == T - 1
     out = capsys.readouterr()
     assert "nrmse_percent" in out.out and out.err == ""

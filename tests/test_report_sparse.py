@@ -246,3 +246,34 @@ def _check_channels_equal_nodes(out) -> None:
             assert channels[per][name] == pytest.approx(values, rel=1e-12), (key, name)
 
 
+
+
+def test_realtime_drops_are_the_sensings_not_the_recordings(tmp_path, ros_domain_id):
+    """Real time: a dropped sample is never published. The simulator counts them per segment
+    (``sensor_dropped_samples`` on /diagnostics) and the report explains that many missing
+    states and commands by them: the bag is complete, and it says why samples are absent."""
+    out = tmp_path / "rt"
+    cmd = [sys.executable, "-m", "soft_arm.launcher", "bending", "--N", str(N_NODES),
+           "--duration", "3.0", "--mode", "realtime", "--out", str(out), "--domain-id",
+           str(ros_domain_id), "--controller-param", "estimator:=true", "--no-figures",
+           "--sim-param", "sensor_drop_probability:=0.2", "--sim-param", "sensor_seed:=3"]
+    proc = subprocess.Popen(cmd, env=_env(ros_domain_id), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        text, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+    metrics = json.loads((out / "metrics.json").read_text())
+    topics = metrics["completeness"]["topics"]
+    dropped = {k: topics[f"/arm/segment_{k}/state"]["explained_by_sensor_drops"]
+               for k in range(1, 9)}
+    print(f"real-time drops per segment: {dropped}")
+    assert sum(dropped.values()) > 0, text[-2000:]
+    for k in range(1, 9):
+        state = topics[f"/arm/segment_{k}/state"]
+        assert state["missing"] == state["explained_by_sensor_drops"], (k, state)
+    assert metrics["complete"] is True, metrics["missing"]
+    assert proc.returncode == 0, text[-2000:]
+    assert f"({sum(dropped.values())} dropped by the sensor model)" in text, text[-2000:]

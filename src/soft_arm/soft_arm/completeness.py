@@ -6,7 +6,9 @@ so it is not required). The run's n_steps, dt and segment count come from the de
 driver publishes (``<ns>/description``, JSON). A command may be missing for a reason the driver
 saw: the simulator counts, per segment, the steps it took with zero actuation because no valid
 command came (``zero_actuation_steps`` on /diagnostics: a failed or killed controller); up to that
-many missing commands are the run's, not the recording's. Anything else missing was lost.
+many missing commands are the run's, not the recording's. In real time a sample the sensor model
+dropped is never published (``sensor_dropped_samples``): up to that many missing states and
+commands are the sensing's. Anything else missing was lost.
 
 A *gap* (a lockstep sample the sensor lost: a state with the stamp and no channels,
 docs/hardware_driver.md section 2) is a recorded state: the recording is complete, the sensing
@@ -30,18 +32,22 @@ class Completeness:
     details: dict = field(default_factory=dict)  #: JSON-able, for metrics.json
 
 
-def _zero_actuation_steps(series: BagSeries) -> dict[int, int]:
-    """Segment -> the simulator's last reported ``zero_actuation_steps`` (absent: none known)."""
+def _segment_counts(series: BagSeries, key: str) -> dict[int, int]:
+    """Segment -> the simulator's last reported per-segment count ``key`` (absent: none known)."""
     out: dict[int, int] = {}
     for d in series.diagnostics:
         name = str(d.get("name", ""))
         prefix = "soft_arm/simulator/segment_"
         if name.startswith(prefix) and name[len(prefix):].isdigit():
             try:
-                out[int(name[len(prefix):])] = int(d.get("zero_actuation_steps", 0))
+                out[int(name[len(prefix):])] = int(d.get(key, 0))
             except (TypeError, ValueError):
                 pass
     return out
+
+
+def _zero_actuation_steps(series: BagSeries) -> dict[int, int]:
+    return _segment_counts(series, "zero_actuation_steps")
 
 
 def _missing(have: set[int], expected: range) -> tuple[int, int | None]:
@@ -71,25 +77,30 @@ def check(series: BagSeries, bag: str = "", namespace: str = wire.DEFAULT_NAMESP
     n = grid.n_steps
     details["n_steps"] = n
     zero_steps = _zero_actuation_steps(series)
+    # real time: a sample the sensor dropped is never published, nor answered
+    dropped = _segment_counts(series, "sensor_dropped_samples")
     groups: dict[tuple, list[int]] = {}  # (kind, recorded, expected, missing, allowed, first) -> ks
     for k in range(1, n_segments + 1):
         state_idx = {grid.index(t) for t in series.state_stamps.get(k, set())}
         command_idx = {grid.index(t) for t in series.command_stamps.get(k, set())}
         for kind, have, expected, allowed in (
-                ("state", state_idx, range(0, n + 1), 0),
-                ("command", command_idx, range(0, n), zero_steps.get(k, 0))):
+                ("state", state_idx, range(0, n + 1), dropped.get(k, 0)),
+                ("command", command_idx, range(0, n), zero_steps.get(k, 0) + dropped.get(k, 0))):
             count, first = _missing(have, expected)
             topic = f"{wire.segment_namespace(k, namespace)}/{kind}"
             details["topics"][topic] = {
                 "expected": len(expected), "recorded": len(expected) - count, "missing": count,
-                "explained_by_zero_actuation_steps": min(count, allowed),
+                "explained_by_zero_actuation_steps": min(count, allowed - dropped.get(k, 0))
+                if kind == "command" else 0,
+                "explained_by_sensor_drops": min(count, dropped.get(k, 0)),
                 "first_missing_s": None if first is None else first * grid.dt_s}
             if count > allowed:
                 key = (kind, len(expected) - count, len(expected), count, allowed, first)
                 groups.setdefault(key, []).append(k)
     for (kind, recorded, expected, count, allowed, first), ks in groups.items():
         segs = str(ks[0]) if len(ks) == 1 else "{" + ",".join(map(str, ks)) + "}"
-        why = f" ({allowed} explained by the simulator's zero-actuation steps)" if allowed else ""
+        why = (f" ({allowed} explained by the simulator's zero-actuation steps and sensor "
+               f"drops)" if allowed else "")
         problems.append(f"{wire.normalize_namespace(namespace)}/segment_{segs}/{kind}: {recorded} "
                         f"of {expected} recorded, {count} missing{why}, the first at "
                         f"t = {first * grid.dt_s:.6g} s (step {first})")

@@ -531,7 +531,24 @@ class Launch:
         if extra:  # not a loss: someone else published there too (see /diagnostics)
             self._say(f"more than {want} messages on " + "; ".join(extra))
         if short:
-            self._say("incomplete bag: " + "; ".join(short))
+            # fewer messages than steps: the bag's own account decides (real-time samples the
+            # sensor dropped were never published: soft_arm.completeness explains them)
+            from soft_arm.bag_series import read_series
+            from soft_arm.completeness import check, summary
+
+            try:
+                verdict = check(read_series(bag, self.s.namespace), str(bag), self.s.namespace)
+            except Exception as exc:  # noqa: BLE001 - unreadable: the counts stand
+                self._say(f"incomplete bag: {'; '.join(short)} (cannot read it: {exc})")
+                return short
+            if verdict.complete:
+                drops = sum(v.get("explained_by_sensor_drops", 0)
+                            for v in verdict.details.get("topics", {}).values())
+                self._say(f"bag complete: {'; '.join(short)}, every absent sample explained "
+                          f"({drops} dropped by the sensor model)")
+                return []
+            self._say("incomplete bag: " + summary(verdict.problems))
+            return verdict.problems
         else:
             self._say(f"bag complete: {want} samples on each of {len(topics)} topics")
         return short

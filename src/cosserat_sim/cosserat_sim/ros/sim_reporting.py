@@ -116,6 +116,7 @@ class SimulatorReporting:
             "failed": failed,
             "command_timeouts": self.timeouts[k],
             "zero_actuation_steps": self.zeroed_steps[k],
+            "sensor_dropped_samples": self.sensor_dropped[k],
             "rejected_commands": self._rejected(k),
             **{f"rejected_{c}": self.rejections[k][c] for c in REJECTION_KINDS},
             "late_commands": self.late[k],

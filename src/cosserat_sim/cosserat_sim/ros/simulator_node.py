@@ -270,6 +270,8 @@ class SimulatorNode(SimulatorReporting, Node):
         self.prev_t_ns = -1
         self.timeouts = {k: 0 for k in self.segments}
         self.zeroed_steps = {k: 0 for k in self.segments}
+        #: real-time samples the sensor model dropped (never published: the bag cannot hold them)
+        self.sensor_dropped = {k: 0 for k in self.segments}
         self.deadline_misses = 0
         self.iterations_total = 0
         self.iterations_max = 0
@@ -529,6 +531,7 @@ class SimulatorNode(SimulatorReporting, Node):
                     None if self.keys is None else self.keys[k]))
                 continue
             if measured[k - 1] is None and self.mode == "realtime":
+                self.sensor_dropped[k] += 1
                 continue  # a dropped sample: nothing arrives
             # (a dropped sample in lockstep: a gap, the stamp and no channels, still answered)
             m = measured[k - 1]
