@@ -79,28 +79,29 @@ def check(series: BagSeries, bag: str = "", namespace: str = wire.DEFAULT_NAMESP
     zero_steps = _zero_actuation_steps(series)
     # real time: a sample the sensor dropped is never published, nor answered
     dropped = _segment_counts(series, "sensor_dropped_samples")
-    groups: dict[tuple, list[int]] = {}  # (kind, recorded, expected, missing, allowed, first) -> ks
+    groups: dict[tuple, list[int]] = {}  # (kind, recorded, expected, missing, zero, drops, first)
     for k in range(1, n_segments + 1):
         state_idx = {grid.index(t) for t in series.state_stamps.get(k, set())}
         command_idx = {grid.index(t) for t in series.command_stamps.get(k, set())}
-        for kind, have, expected, allowed in (
-                ("state", state_idx, range(0, n + 1), dropped.get(k, 0)),
-                ("command", command_idx, range(0, n), zero_steps.get(k, 0) + dropped.get(k, 0))):
+        drops = dropped.get(k, 0)
+        for kind, have, expected, zero in (
+                ("state", state_idx, range(0, n + 1), 0),
+                ("command", command_idx, range(0, n), zero_steps.get(k, 0))):
             count, first = _missing(have, expected)
             topic = f"{wire.segment_namespace(k, namespace)}/{kind}"
             details["topics"][topic] = {
                 "expected": len(expected), "recorded": len(expected) - count, "missing": count,
-                "explained_by_zero_actuation_steps": min(count, allowed - dropped.get(k, 0))
-                if kind == "command" else 0,
-                "explained_by_sensor_drops": min(count, dropped.get(k, 0)),
+                "explained_by_zero_actuation_steps": min(count, zero),
+                "explained_by_sensor_drops": min(max(0, count - zero), drops),
                 "first_missing_s": None if first is None else first * grid.dt_s}
-            if count > allowed:
-                key = (kind, len(expected) - count, len(expected), count, allowed, first)
+            if count > zero + drops:
+                key = (kind, len(expected) - count, len(expected), count, zero, drops, first)
                 groups.setdefault(key, []).append(k)
-    for (kind, recorded, expected, count, allowed, first), ks in groups.items():
+    for (kind, recorded, expected, count, zero, drops, first), ks in groups.items():
         segs = str(ks[0]) if len(ks) == 1 else "{" + ",".join(map(str, ks)) + "}"
-        why = (f" ({allowed} explained by the simulator's zero-actuation steps and sensor "
-               f"drops)" if allowed else "")
+        reasons = ([f"{zero} explained by the simulator's zero-actuation steps"] if zero else []
+                   ) + ([f"{drops} by the sensor model's real-time drops"] if drops else [])
+        why = f" ({', '.join(reasons)})" if reasons else ""
         problems.append(f"{wire.normalize_namespace(namespace)}/segment_{segs}/{kind}: {recorded} "
                         f"of {expected} recorded, {count} missing{why}, the first at "
                         f"t = {first * grid.dt_s:.6g} s (step {first})")

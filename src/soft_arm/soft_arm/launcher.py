@@ -543,7 +543,8 @@ class Launch:
                 return short
             if verdict.complete:
                 drops = sum(v.get("explained_by_sensor_drops", 0)
-                            for v in verdict.details.get("topics", {}).values())
+                            for t, v in verdict.details.get("topics", {}).items()
+                            if t.endswith("/state"))
                 self._say(f"bag complete: {'; '.join(short)}, every absent sample explained "
                           f"({drops} dropped by the sensor model)")
                 return []
