@@ -1,14 +1,14 @@
 """Start the floor's twin processes as soft_arm.launcher starts the system, and end them by PID.
 
 ``run_floor(FloorSettings(steps=2000, record=True))``: the twin recorder (with ``record``),
-eight twin controllers and the twin driver, each ``sys.executable -m soft_arm.floor.<node>
+eight twin controllers and the twin driver, each ``sys.executable -m soft_arm.floor.ros.<node>
 --ros-args -r __node:=<name> -r __ns:=<ns> -p ...`` with the launcher's environment
 (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, the run's ROS_DOMAIN_ID, the same PYTHONPATH, the
 parent PID for die_with_parent) and the launcher's wait list for the driver. Once the driver
 exits, the others are given ``exit_grace_s`` to see it gone and exit by themselves; whatever is
 left then gets SIGINT, SIGTERM, SIGKILL (by PID, ``stop_grace_s`` apart) and is named in
 ``FloorResult.escalated``. Each process's stdout and stderr go to ``<out>/logs/<name>.log``;
-its result line (soft_arm.floor.lifecycle) is read back from there.
+its result line (soft_arm.floor.ros.lifecycle) is read back from there.
 """
 from __future__ import annotations
 
@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..launcher import _ros_args, _source_path
-from .lifecycle import parse_result
+from .ros.lifecycle import parse_result
 
-DRIVER_MODULE = "soft_arm.floor.driver_node"
-CONTROLLER_MODULE = "soft_arm.floor.controller_node"
-RECORDER_MODULE = "soft_arm.floor.recorder_node"
+DRIVER_MODULE = "soft_arm.floor.ros.driver_node"
+CONTROLLER_MODULE = "soft_arm.floor.ros.controller_node"
+RECORDER_MODULE = "soft_arm.floor.ros.recorder_node"
 
 
 @dataclass
@@ -79,7 +79,7 @@ def floor_commands(s: FloorSettings, n_segments: int) -> list[tuple[str, list[st
         name = f"segment_controller_{k}"
         cmds.append((name, [py, "-m", CONTROLLER_MODULE] + _ros_args(
             name, ns, {"executor": s.executor, **arm, "segment": k, "tagged": s.tagged,
-                       "use_sim_time": True})))
+                       "command_readers": 2 if s.record else 1, "use_sim_time": True})))
     wait = [f"segment_controller_{k}" for k in range(1, n_segments + 1)]
     if s.record:
         wait.append("recorder")
@@ -103,8 +103,17 @@ def _env(s: FloorSettings) -> dict[str, str]:
 
 
 def _stop(procs: dict[str, subprocess.Popen], grace_s: float) -> list[str]:
-    """SIGINT, SIGTERM, SIGKILL (by PID) to whatever is still running; the names signalled."""
+    """SIGINT, SIGTERM, SIGKILL (by PID) to whatever is still running; the names signalled.
+    First SIGUSR1: each stuck twin prints its threads' stacks to its log."""
     signalled: list[str] = []
+    stuck = [p for p in procs.values() if p.poll() is None]
+    for p in stuck:
+        try:
+            os.kill(p.pid, signal.SIGUSR1)
+        except ProcessLookupError:
+            pass
+    if stuck:
+        time.sleep(0.5)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
         alive = {n: p for n, p in procs.items() if p.poll() is None}
         if not alive:

@@ -1,15 +1,24 @@
 """How a twin process starts, spins and ends: as the real nodes do (arm_interface.ros_params:
 die with the launcher, a clean stop on SIGINT/SIGTERM, configuration errors in one line, the
 node's executor from ``make_executor``, teardown with ``close_node``), and what it tells its
-runner: one line ``floor-result {json}`` on stdout when it ends (soft_arm.floor.run reads it).
+runner: one line ``floor-result {json}`` on stdout when it ends (soft_arm.floor.run reads it);
+on SIGUSR1 every thread's stack, on stderr (faulthandler), for a process that does not end; a
+teardown that hangs is cut short after TEARDOWN_S (the stacks printed, the exit status kept).
 """
 from __future__ import annotations
 
+import faulthandler
 import json
+import os
+import signal
 import sys
+import threading
 from typing import Callable
 
 RESULT_PREFIX = "floor-result "
+#: s the teardown may take before the process ends itself with its exit status (a twin was
+#: seen once in about 40 runs still in its teardown 10 s after its result line)
+TEARDOWN_S = 5.0
 
 
 def say_result(result: dict) -> None:
@@ -36,6 +45,10 @@ def run_node(prog: str, build: Callable, spin: Callable) -> int:
                                           exit_on_config_error, make_executor)
 
     die_with_parent()
+    try:  # SIGUSR1 prints every thread's stack to the log (the runner asks before it escalates)
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
+    except (OSError, ValueError, AttributeError, RuntimeError):
+        pass
     rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal()
     node = executor = None
@@ -50,5 +63,19 @@ def run_node(prog: str, build: Callable, spin: Callable) -> int:
         print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         code = 1
     finally:
+        _exit_if_stuck(TEARDOWN_S, code)
         close_node(node, stop, executor)
     return code
+
+
+def _exit_if_stuck(after_s: float, code: int) -> None:
+    """End the process with ``code`` (after printing every thread's stack) if it is still
+    here ``after_s`` from now."""
+    def stuck() -> None:
+        print(f"teardown took over {after_s} s: exiting ({code})", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(all_threads=True)
+        os._exit(code)
+
+    timer = threading.Timer(after_s, stuck)
+    timer.daemon = True
+    timer.start()

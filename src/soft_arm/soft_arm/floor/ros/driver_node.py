@@ -1,16 +1,18 @@
 """Node ``simulator`` of the DDS floor: the simulator's wire and lockstep handshake, no physics.
 
-``python -m soft_arm.floor.driver_node --ros-args -r __node:=simulator -r __ns:=/arm
+``python -m soft_arm.floor.ros.driver_node --ros-args -r __node:=simulator -r __ns:=/arm
 -p n_steps:=2000 -p wait_for_subscribers:="['segment_controller_1', ..., 'recorder']"``
 
 What cosserat_sim.ros.simulator_node does in lockstep, minus the rod: the same publishers with
 the same QoS (``/clock``, every segment's state, ``<ns>/backbone`` every sample, ``<ns>/markers``
 every ``visualization_every`` samples and the last, ``/diagnostics`` once a second,
 ``<ns>/description`` latched, the driver heartbeat), the same command subscriptions, the
-recorder's acknowledgements on ``leased_qos``; the same start-up rule (cosserat_sim.ros.startup
-with the same ``wait_for_subscribers`` list, ``settle_s``, and up to ACK_DISCOVERY_S for the
-acknowledgement publisher); the lockstep of soft_arm.floor.lockstep, stepped from the command
-callback of the last segment to answer, on one executor (``make_executor``: events by default).
+recorder's acknowledgements on ``leased_qos``; states and backbone published as bytes and
+commands taken raw, as its hot path does (arm_interface.wire_bytes; soft_arm.floor.ros.messages);
+the same start-up rule (cosserat_sim.ros.startup with the same ``wait_for_subscribers`` list,
+``settle_s``, and up to ACK_DISCOVERY_S for the acknowledgement publisher); the lockstep of
+soft_arm.floor.lockstep, stepped from the command callback of the last segment to answer, on
+one executor (``make_executor``: events by default).
 
 Parameters: the arm parameters (arm_interface.ros_params.ARM_PARAMETERS), ``n_steps``,
 ``record_window`` (2), ``command_timeout_s`` (2.0 s), ``startup_timeout_s`` (60 s),
@@ -20,8 +22,8 @@ Parameters: the arm parameters (arm_interface.ros_params.ARM_PARAMETERS), ``n_st
 It measures; it does not degrade: a command timeout or a recorder silent for
 ``record_timeout_s`` ends the run with exit 1 (the figure would not be the floor's). At the end
 it prints ``finished: <n> steps in <s> s (<rate> steps/s)`` as the simulator does, and its
-result line (soft_arm.floor.lifecycle). Exit: 0 done or stopped by SIGINT/SIGTERM; 1 the run
-failed; 2 start-up failed (not matched in time, a required node exited) or a bad parameter.
+result line (soft_arm.floor.ros.lifecycle). Exit: 0 done or stopped by SIGINT/SIGTERM; 1 the
+run failed; 2 start-up failed (not matched in time, a required node exited) or a bad parameter.
 """
 from __future__ import annotations
 
@@ -42,13 +44,13 @@ from arm_interface import wire
 from arm_interface.ros_params import (advertise_driver, arm_from_parameters,
                                       declare_arm_parameters, declare_typed, leased_qos,
                                       spin_until)
-from arm_interface.ros_wire import qos_profile, stamp_ns, time_msg_from_ns
+from arm_interface.ros_wire import qos_profile, time_msg_from_ns
 from cosserat_sim.ros.startup import (RECORDER_ACK_SUFFIX, WaitList, missing_subscribers,
                                       vanished)
 
 from . import messages
 from .lifecycle import run_node, say_result
-from .lockstep import DriverLockstep
+from ..lockstep import DriverLockstep, cdr_stamp_ns
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 ACK_DISCOVERY_S = 2.0  #: as cosserat_sim.ros.simulator_node: s to wait for the ack publisher
@@ -97,17 +99,17 @@ class TwinDriver(Node):
         self.description_pub = self.create_publisher(String, wire.normalize_namespace(ns) +
                                                      "/description", latched)
         self.command_subs = {k: self.create_subscription(
-            JointState, wire.command_topic(k, ns), (lambda msg, k=k: self._on_command(k, msg)),
-            qos_profile("command")) for k in self.segments}
+            JointState, wire.command_topic(k, ns), (lambda data, k=k: self._on_command(k, data)),
+            qos_profile("command"), raw=True) for k in self.segments}
         self.ack_sub = self.create_subscription(
             Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX, self._on_ack,
             leased_qos()) if recorder else None
         self.heartbeat = advertise_driver(self, ns)
 
         self.clock_msg = Clock()
-        self.state_msgs = {k: messages.state_message(arm.segment_nodes(k), tagged)
-                           for k in self.segments}
-        self.backbone_msg = messages.backbone_message(arm.n_nodes, arm.length)
+        self.state_bytes = {k: messages.state_bytes(arm.segment_nodes(k), tagged)
+                            for k in self.segments}
+        self.backbone_bytes = messages.backbone_bytes(arm.n_nodes, arm.length)
         self.markers_msg = messages.markers_message(arm.n_nodes, arm.n_segments, arm.length)
         self.description_pub.publish(messages.description_message(arm, n_steps))
 
@@ -170,8 +172,8 @@ class TwinDriver(Node):
         self._pump()
 
     # ---- per step ----------------------------------------------------------------------------
-    def _on_command(self, k: int, msg: JointState) -> None:
-        if self.started and self.lock.answer(k, stamp_ns(msg)) and not self.done.done():
+    def _on_command(self, k: int, data: bytes) -> None:
+        if self.started and self.lock.answer(k, cdr_stamp_ns(data)) and not self.done.done():
             self._pump()
 
     def _on_ack(self, msg: Int64) -> None:
@@ -195,11 +197,8 @@ class TwinDriver(Node):
         self.heartbeat.beat()
         self.publish_wall = time.perf_counter()
         for k in self.segments:
-            msg = self.state_msgs[k]
-            time_msg_from_ns(t_ns, msg.header.stamp)
-            self.state_pubs[k].publish(msg)
-        time_msg_from_ns(t_ns, self.backbone_msg.header.stamp)
-        self.backbone_pub.publish(self.backbone_msg)
+            self.state_pubs[k].publish(self.state_bytes[k].at(t_ns))
+        self.backbone_pub.publish(self.backbone_bytes.at(t_ns))
         if self.visualization_every > 0 and (i % self.visualization_every == 0
                                              or i >= self.lock.n_steps):
             for marker in self.markers_msg.markers:

@@ -1,6 +1,6 @@
 """Node ``recorder`` of the DDS floor: the recorder's subscriptions and acknowledgements, no bag.
 
-``python -m soft_arm.floor.recorder_node --ros-args -r __node:=recorder -r __ns:=/arm
+``python -m soft_arm.floor.ros.recorder_node --ros-args -r __node:=recorder -r __ns:=/arm
 -p arm.n_segments:=8 -p use_sim_time:=true``
 
 As cosserat_sim.ros.recorder_node: every wire topic of ``arm.n_segments`` segments
@@ -36,7 +36,7 @@ from cosserat_sim.ros.recorder_node import RECORD_DEPTH
 from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
 
 from .lifecycle import run_node, say_result
-from .lockstep import RecorderAcks, cdr_stamp_ns
+from ..lockstep import RecorderAcks, cdr_stamp_ns
 
 SLICE_S = 0.1  #: the real recorder's executor slice (events)
 ACK_REPEAT_S = 0.25  #: the real recorder repeats its newest acknowledgement this often
