@@ -7,7 +7,6 @@ Either way `ros2 run <pkg> <exe>` finds them once the prefix is on AMENT_PREFIX_
 """
 import os
 import xml.etree.ElementTree as ET
-from glob import glob
 
 from setuptools import find_packages, setup
 from setuptools.dist import Distribution

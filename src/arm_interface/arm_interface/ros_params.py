@@ -441,13 +441,33 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def close_node(node, stop: "StopSignal | None" = None, executor=None) -> None:
+def close_node(node, stop: "StopSignal | None" = None, executor=None, code: int = 0,
+               hard_exit_s: float = 5.0) -> None:
     """The end of every node's main(): signals are ignored from here on (StopSignal.block), the
     executor lets go of the node before its entities are destroyed (destroying entities an
     EventsExecutor still holds can crash the process, ros2/rclpy#1644), then the node and the
-    context go. ``node`` None (the constructor failed): only the context."""
+    context go. ``node`` None (the constructor failed): only the context.
+
+    A teardown that takes longer than ``hard_exit_s`` (seen once in ~40 runs of the DDS-floor
+    twins: a process stuck inside rclpy's teardown) writes every thread's stack to stderr and
+    ends the process with ``code``: a node whose work is done never lingers."""
+    import os
+    import threading
+
     import rclpy
 
+    def stuck() -> None:
+        print(f"teardown stuck for {hard_exit_s:g} s: exiting with {code} (stacks follow)",
+              file=sys.stderr, flush=True)
+        try:
+            faulthandler.dump_traceback(all_threads=True)
+        except (OSError, ValueError, AttributeError):
+            pass
+        os._exit(code)
+
+    watchdog = threading.Timer(hard_exit_s, stuck)
+    watchdog.daemon = True
+    watchdog.start()
     if stop is not None:
         stop.block()
     try:
@@ -463,3 +483,4 @@ def close_node(node, stop: "StopSignal | None" = None, executor=None) -> None:
         pass
     if stop is not None:
         stop.block()
+    watchdog.cancel()

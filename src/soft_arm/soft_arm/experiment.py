@@ -348,7 +348,6 @@ class ClosedLoop:
     def step(self):
         """Advance t_i -> t_{i+1}; returns the solver's StepReport."""
         i = self.step_index
-        t_next = self.time_of(i + 1)
         strain, rate = self.sim.strains, self.sim.strain_rates
         ref_next = self._segment_references(i + 1)
         if self.sensors is not None or self.estimators is not None:

@@ -341,7 +341,8 @@ def main(args: list[str] | None = None) -> None:
     finally:
         stop.block()
         node.close()
-        close_node(node, stop)  # spin_until_signal's executor has let go of the node
+        # spin_until_signal's executor has let go of the node
+        close_node(node, stop, code=0 if node.write_error is None else 1)
     if node.write_error is not None:
         print(f"recorder: error: {node.write_error}", file=sys.stderr, flush=True)
         sys.exit(1)

@@ -893,7 +893,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simulator: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         code = EXIT_STARTUP_FAILED if node is None else EXIT_RUN_FAILED
     finally:
-        close_node(node, stop, executor)
+        close_node(node, stop, executor, code)
     return code
 
 

@@ -425,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
         code = 1
     finally:
-        close_node(node, stop, executor)
+        close_node(node, stop, executor, code)
     return code
 
 

@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import faulthandler
 import json
-import os
 import signal
 import sys
-import threading
 from typing import Callable
 
 RESULT_PREFIX = "floor-result "
@@ -63,19 +61,6 @@ def run_node(prog: str, build: Callable, spin: Callable) -> int:
         print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         code = 1
     finally:
-        _exit_if_stuck(TEARDOWN_S, code)
-        close_node(node, stop, executor)
+        close_node(node, stop, executor, code, hard_exit_s=TEARDOWN_S)
     return code
 
-
-def _exit_if_stuck(after_s: float, code: int) -> None:
-    """End the process with ``code`` (after printing every thread's stack) if it is still
-    here ``after_s`` from now."""
-    def stuck() -> None:
-        print(f"teardown took over {after_s} s: exiting ({code})", file=sys.stderr, flush=True)
-        faulthandler.dump_traceback(all_threads=True)
-        os._exit(code)
-
-    timer = threading.Timer(after_s, stuck)
-    timer.daemon = True
-    timer.start()
