@@ -526,13 +526,17 @@ def rogue_main(argv: list[str]) -> int:
     stamped for the current sample (only its sender is wrong); kind ``huge``: the same with
     efforts of 1e6 (N, N m); kind ``future_state``: a
     well-formed *state* on segment k's state topic stamped 50 s ahead (to lock its controller
-    out). ``--rogue '2:length,3:names'``."""
+    out); kind ``reference``: every third sample, a well-formed reference of the straight arm for
+    the next 5 s on segment k's reference topic (newer than the run's).
+    ``--rogue '2:length,3:names'``."""
     import rclpy
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
 
     from arm_interface import wire
-    from arm_interface.ros_wire import qos_profile, stamp_ns, time_msg_from_ns
+
+    from arm_interface.ros_wire import pack_reference, qos_profile, stamp_ns, time_msg_from_ns
 
     p = argparse.ArgumentParser()
     p.add_argument("--rogue", required=True)
@@ -546,6 +550,9 @@ def rogue_main(argv: list[str]) -> int:
     sent = {k: 0 for k in plan}
     state_pubs = {k: node.create_publisher(JointState, wire.state_topic(k), qos_profile("state"))
                   for k, kind in plan.items() if kind == "future_state"}
+    ref_pubs = {k: node.create_publisher(JointTrajectory, wire.reference_topic(k),
+                                         qos_profile("reference"))
+                for k, kind in plan.items() if kind == "reference"}
 
     def on_state(k: int, state: JointState) -> None:
         if state.header.frame_id == "rogue":
@@ -566,6 +573,16 @@ def rogue_main(argv: list[str]) -> int:
             stamp += (5 * dt_ns, dt_ns // 3, -2 * dt_ns)[sent[k] % 3]
         elif kind == "huge":
             effort = np.full(6 * len(nodes), 1e6)  # far beyond any actuator
+        elif kind == "reference":
+            # a straight-arm reference for the next 5 s, newer than the run's: it would steer
+            # the segment if its controller took it (the run's reference node tags its own)
+            if sent[k] % 3 == 0:
+                times = (stamp + dt_ns * np.arange(50)) / 1e9
+                straight = np.zeros((times.size, len(nodes), 6))
+                straight[:, :, 2] = 1.0
+                ref_pubs[k].publish(pack_reference(times, nodes, straight))
+            sent[k] += 1
+            return
         elif kind == "future_state":
             fake = JointState(name=list(state.name), position=state.position,
                               velocity=state.velocity)

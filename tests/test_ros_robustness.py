@@ -337,12 +337,15 @@ def test_rogue_publisher_changes_no_strain(tmp_path, ros_domain_id):
     from soft_arm.experiment import ClosedLoop, RunSettings
 
     rogue = subprocess.Popen([PYTHON, str(REPO / "tests" / "test_faults.py"), "--rogue",
-                              "2:good,3:future_state"], env=_env(ros_domain_id),
+                              "2:good,3:future_state,4:reference"], env=_env(ros_domain_id),
                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                              start_new_session=True)
     try:
-        time.sleep(1.0)
-        run = Launch(ros_domain_id, tmp_path / "run", "--duration", str(ROGUE_DURATION_S))
+        # the simulator waits for the rogue too (it subscribes every state topic): a run of 40
+        # steps takes half a second, which a rogue still discovering the graph would miss
+        wait = [f"segment_controller_{k}" for k in range(1, 9)] + ["recorder", "rogue"]
+        run = Launch(ros_domain_id, tmp_path / "run", "--duration", str(ROGUE_DURATION_S),
+                     "--sim-param", f"wait_for_subscribers:={wait}")
         try:
             code = run.wait(timeout=200)
         finally:
@@ -374,6 +377,9 @@ def test_rogue_publisher_changes_no_strain(tmp_path, ros_domain_id):
     assert int(seg2["rejected_auth"]) >= 10, seg2
     seg3 = [d for d in status if d["name"] == "soft_arm/simulator/segment_3"][-1]
     assert seg3["failed"] == "false" and int(seg3["command_timeouts"]) == 0, seg3
+    # the rogue's references reached segment 4's controller, which refused them
+    log4 = (tmp_path / "run" / "logs" / "segment_controller_4.log").read_text()
+    assert "rejected reference: not tagged with this segment's key" in log4, log4[-2000:]
 
 
 def test_required_node_exiting_during_startup_stops_the_simulator_at_once(tmp_path,
@@ -419,3 +425,30 @@ def test_required_node_exiting_during_startup_stops_the_simulator_at_once(tmp_pa
     print(f"simulator stopped {after:.2f} s after the controller's exit (exit {code})")
     assert code == 2
     assert after < 15.0  # far below startup_timeout_s = 120 s
+
+
+def test_a_second_driver_on_the_domain_is_refused_before_step_0(ros_domain_id):
+    """Another run's simulator on the same domain and namespace (its states on
+    /arm/segment_1/state): the simulator refuses to start, with one line saying why, instead of
+    two runs steering each other's segments."""
+    other = subprocess.Popen(
+        [PYTHON, "-c", "import rclpy, time; from sensor_msgs.msg import JointState; "
+                       "from arm_interface import wire; from arm_interface.ros_wire import "
+                       "qos_profile; rclpy.init(); n = rclpy.create_node('simulator', "
+                       "namespace='/arm'); p = n.create_publisher(JointState, "
+                       "wire.state_topic(1), qos_profile('state')); time.sleep(60)"],
+        env=_env(ros_domain_id), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+        start_new_session=True)
+    try:
+        time.sleep(2.0)
+        proc = subprocess.run(
+            [PYTHON, "-m", "cosserat_sim.ros.simulator_node", "--ros-args", "-r", "__ns:=/arm",
+             "-p", "duration:=5.0", "-p", "n_nodes:=16", "-p", "startup_timeout_s:=30.0"],
+            env=_env(ros_domain_id), capture_output=True, text=True, timeout=60)
+    finally:
+        other.kill()
+        other.wait(timeout=10)
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert last.startswith("error: 1 other publisher(s) of states on /arm/segment_1/state"), last
+    assert "another run on this ROS_DOMAIN_ID" in last

@@ -7,8 +7,11 @@ the launcher draws a run key, gives the driver the run key (environment variable
 each controller its own segment key only (SEGMENT_KEY_ENV; ``segment_key(run_key, k)``), never
 on a command line or on the wire. Each state and each command of segment k then carries
 ``header.frame_id = "hmac-sha256:<hex>"`` over its stamp, names and values, keyed with segment k's
-key; a message whose tag does not verify is rejected before anything else looks at it. Without
-keys nothing is tagged and nothing is checked (a hardware driver that does not speak this).
+key; a message whose tag does not verify is rejected before anything else looks at it. The
+reference node gets the run key too and tags each segment's reference window the same way
+(``reference_tag``): a reference steers a segment as surely as a command. The recorder gets it
+to check tags (it records only the run's own messages); it signs nothing. Without keys nothing
+is tagged and nothing is checked (a hardware driver that does not speak this).
 See docs/threat_model.md.
 """
 from __future__ import annotations
@@ -59,3 +62,18 @@ def verify_bytes(key: bytes, stamp_ns: int, names_bytes: bytes, values: bytes,
                  text: str) -> bool:
     """``verify`` with the names already joined and encoded."""
     return hmac.compare_digest(tag_bytes(key, stamp_ns, names_bytes, values), str(text))
+
+
+def reference_tag(key: bytes, times_ns, names: Sequence[str], strain, rate=None,
+                  accel=None) -> str:
+    """The tag of one segment's reference window (the reference node's, keyed like the
+    segment's commands): over the sample times (int64 ns), the names and the float64 values
+    (strain, rate and accel (T, n, 6); rate / accel None when absent)."""
+    import numpy as np
+
+    parts = [np.ascontiguousarray(times_ns, dtype="<i8").tobytes()]
+    for values in (strain, rate, accel):
+        parts.append(b"" if values is None else
+                     np.ascontiguousarray(values, dtype="<f8").tobytes())
+        parts.append(b"|")
+    return tag(key, int(np.asarray(times_ns).reshape(-1)[0]), names, b"".join(parts))

@@ -441,6 +441,17 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+def freeze_heap() -> None:
+    """Move every object alive now out of the garbage collector's sight (``gc.freeze``): call
+    once a node holds its long-lived state (arm, reference, templates), before the run. A
+    controller profiled mid-run spent 38 % of its samples in ``gc_collect_main`` traversing
+    objects that live for the whole run; per-step garbage is still collected."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def close_node(node, stop: "StopSignal | None" = None, executor=None, code: int = 0,
                hard_exit_s: float = 5.0) -> None:
     """The end of every node's main(): signals are ignored from here on (StopSignal.block), the

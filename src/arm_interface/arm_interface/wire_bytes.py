@@ -100,3 +100,33 @@ class SegmentReader:
                   else view.effort.tobytes())
         return command_auth.verify_bytes(key, view.stamp_ns, self.names_bytes, values,
                                          view.frame_id)
+
+
+class TagCheck:
+    """Is a state's or command's bytes tagged with its segment's key? For a reader that knows
+    the keys but not the layouts (the recorder: any layout, sparse included). The names' bytes
+    are parsed once per distinct layout (cached on their CDR, which a driver's encoder repeats
+    byte for byte)."""
+
+    def __init__(self, keys: dict[int, bytes]) -> None:
+        self.keys = dict(keys)
+        self._names: dict[bytes, bytes] = {}
+
+    def authentic(self, k: int, kind: str, data: bytes) -> bool:
+        """Whether ``data`` (JointState bytes on segment ``k``'s ``kind`` topic, "state" or
+        "command") carries the tag of segment k's key; False for malformed bytes too."""
+        key = self.keys.get(k)
+        if key is None:
+            return False
+        try:
+            view = cdr.decode_joint_state(data)
+        except cdr.CdrError:
+            return False
+        names = self._names.get(view.names_raw)
+        if names is None:
+            if len(self._names) > 256:
+                self._names.clear()
+            names = self._names[view.names_raw] = "\n".join(view.names()).encode()
+        values = (view.position.tobytes() + view.velocity.tobytes() if kind == "state"
+                  else view.effort.tobytes())
+        return command_auth.verify_bytes(key, view.stamp_ns, names, values, view.frame_id)

@@ -41,7 +41,7 @@
     i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
     i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
-    use_sim_time: true
+    use_sim_time: false         # keyed on state stamps: no /clock wake-up per step
 
 /**/segment_controller_2:
   ros__parameters:
@@ -56,7 +56,7 @@
     i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
     i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
-    use_sim_time: true
+    use_sim_time: false         # keyed on state stamps: no /clock wake-up per step
 
 /**/segment_controller_3:
   ros__parameters:
@@ -71,7 +71,7 @@
     i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
     i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
-    use_sim_time: true
+    use_sim_time: false         # keyed on state stamps: no /clock wake-up per step
 
 /**/segment_controller_4:
   ros__parameters:
@@ -86,7 +86,7 @@
     i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
     i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
-    use_sim_time: true
+    use_sim_time: false         # keyed on state stamps: no /clock wake-up per step
 
 /**/segment_controller_5:
   ros__parameters:
@@ -101,7 +101,7 @@
     i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
     i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
-    use_sim_time: true
+    use_sim_time: false         # keyed on state stamps: no /clock wake-up per step
 
 /**/segment_controller_6:
   ros__parameters:
@@ -116,7 +116,7 @@
     i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
     i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
-    use_sim_time: true
+    use_sim_time: false         # keyed on state stamps: no /clock wake-up per step
 
 /**/segment_controller_7:
   ros__parameters:
@@ -131,7 +131,7 @@
     i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
     i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
-    use_sim_time: true
+    use_sim_time: false         # keyed on state stamps: no /clock wake-up per step
 
 /**/segment_controller_8:
   ros__parameters:
@@ -146,4 +146,4 @@
     i1: 1.0                     # K_I1 = i1 Kse (1/s), not in the paper
     i2: 1.0                     # K_I2 = i2 Kbt (1/s)
     timing: sampled             # implicit timing exists in-process only
-    use_sim_time: true
+    use_sim_time: false         # keyed on state stamps: no /clock wake-up per step

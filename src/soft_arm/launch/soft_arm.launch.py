@@ -113,7 +113,7 @@ def _nodes(context):
         Node(package="segment_controller", executable="segment_controller",
              name=f"segment_controller_{k}", namespace=NAMESPACE, output="screen",
              parameters=[params, {**shared, "segment": k, "gains": gains,
-                                  "use_sim_time": True}])
+                                  "use_sim_time": False}])  # keyed on state stamps
         for k in range(1, N_SEGMENTS + 1)
     ]
     wait = [f"segment_controller_{k}" for k in range(1, N_SEGMENTS + 1)] + ["recorder"]

@@ -178,7 +178,9 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None,
     for k in range(1, n_segments + 1):
         name = f"segment_controller_{k}"
         cmds.append((name, [py, "-m", CONTROLLER_MODULE] + _ros_args(
-            name, ns, {**ex, **arm_params, "segment": k, **gains, "use_sim_time": True,
+            # no sim time: a controller keys everything on its state stamps, and a /clock
+            # subscription would wake eight more processes every step for nothing
+            name, ns, {**ex, **arm_params, "segment": k, **gains, "use_sim_time": False,
                        **s.controller_params})))
     wait = [f"segment_controller_{k}" for k in range(1, n_segments + 1)]
     if bag_dir is not None:
@@ -362,7 +364,8 @@ class Launch:
                if k not in (command_auth.RUN_KEY_ENV, command_auth.SEGMENT_KEY_ENV)}
         if run_key is None:
             return out
-        if name == "simulator":
+        # the reference node tags the references; the recorder checks tags, it signs nothing
+        if name in ("simulator", "reference", "recorder"):
             out[command_auth.RUN_KEY_ENV] = run_key
         elif name.startswith("segment_controller_"):
             k = int(name.rsplit("_", 1)[1])
@@ -465,6 +468,8 @@ class Launch:
             self._say("".join(_tail(sim.log)))
         for line in failures:
             self._say(f"failed: {line}")
+        # the simulator's own start-up failure (EXIT_STARTUP_FAILED, exit 2 kept): nothing to score
+        never_started = startup_failed or (sim_code == 2 and done == 0)
         if self.interrupted:
             exit_code = 0
         elif startup_failed:
@@ -475,7 +480,7 @@ class Launch:
             exit_code = 4 if failures else 0
         metrics = None
         report_dir = None
-        if startup_failed:
+        if never_started:
             self._say("the run never started: no report")
         elif bag is not None and (bag / "metadata.yaml").exists():
             lacking = self._check_complete(bag, arm.n_segments, n_steps, sim_code)
@@ -498,7 +503,7 @@ class Launch:
                 except Exception as exc:  # noqa: BLE001 - the bag is still there; say why
                     self._say(f"report failed: {type(exc).__name__}: {exc}")
                     exit_code = exit_code or 3
-        elif bag is not None and not startup_failed:
+        elif bag is not None and not never_started:
             self._say(f"no bag was written at {bag} (recorder log: {logs / 'recorder.log'})")
             exit_code = exit_code or 3
         return LaunchResult(exit_code, sim_code, bag, report_dir, metrics, done, total, rate, wall,

@@ -20,12 +20,18 @@ state topic's stamps (losses, possible in real-time mode only) and reports them 
 /diagnostics (``soft_arm/recorder``: ``lost_samples``, ``state_samples``) once a second and at
 the end, and on stderr at the end.
 
+Only the run's own: given the run key (environment SOFT_ARM_RUN_KEY, as `soft-arm launch` does),
+a state or command whose HMAC tag is not its segment's is neither written nor acknowledged, only
+counted (``unauthentic_messages``): another run's tail on the same domain once stalled a run's
+acknowledgements for 30 s (its stamps were newer), and a rogue's commands are not the run's.
+
 Exit: 0 on SIGINT/SIGTERM or when the driver has been gone from the graph for 1 s (a killed
 launcher leaves no recorder behind); 1 when the bag cannot be written (a full disk: one line);
 2 for a bad parameter or an output directory that exists.
 """
 from __future__ import annotations
 
+import os
 import struct
 import sys
 import time
@@ -39,7 +45,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_msgs.msg import Int64
 
-from arm_interface import wire
+from arm_interface import command_auth, wire
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
     DRIVER_ALIVE_SUFFIX,
@@ -49,9 +55,11 @@ from arm_interface.ros_params import (
     close_node,
     declare_typed,
     exit_on_config_error,
+    freeze_heap,
     leased_qos,
 )
 from arm_interface.ros_wire import qos_profile
+from arm_interface.wire_bytes import TagCheck
 from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
 from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
 
@@ -79,6 +87,16 @@ class RecorderNode(Node):
         if self.executor_kind not in ("events", "single"):
             raise BagError(f"parameter 'executor' must be 'events' or 'single', got "
                            f"{self.executor_kind!r}")
+        # with the run's key (soft-arm launch gives it): only the run's own states and
+        # commands are recorded and acknowledged; a stranger's (another run's tail on the same
+        # domain, a rogue) are counted, not written (arm_interface.command_auth)
+        run_key = os.environ.get(command_auth.RUN_KEY_ENV, "")
+        try:
+            self.tags = (TagCheck({k: command_auth.segment_key(run_key, k)
+                                   for k in range(1, n_segments + 1)}) if run_key else None)
+        except ValueError:
+            raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
+        self.unauthentic = 0
         self.bag = BagWriter(self.output)
         self._subscriptions_by_topic: dict[str, object] = {}
         self._skipped: set[str] = set()
@@ -138,6 +156,15 @@ class RecorderNode(Node):
         segment = parsed[1] if parsed is not None and parsed[2] == "state" and \
             parsed[1] in self.latest_ns else 0
         write = self._write
+        if self.tags is not None and parsed is not None and parsed[2] in ("state", "command"):
+            k, kind, authentic = parsed[1], parsed[2], self.tags.authentic
+
+            def write(topic: str, data: bytes, log_ns: int, publish_ns: int, seg: int,
+                      _k: int = k, _kind: str = kind) -> None:
+                if authentic(_k, _kind, data):
+                    self._write(topic, data, log_ns, publish_ns, seg)
+                else:
+                    self.unauthentic += 1
 
         if self.executor_kind == "single":
             def on_message(data: bytes, info: dict, _topic: str = topic, _k: int = segment) -> None:
@@ -211,6 +238,7 @@ class RecorderNode(Node):
         values = {"lost_samples": lost, "state_samples": sum(self.samples.values()),
                   "messages": self.bag.message_count, "acknowledged_time_s": self.acked_ns / 1e9,
                   "out_of_sequence_samples": sum(self.out_of_sequence.values()),
+                  "unauthentic_messages": self.unauthentic,
                   **{f"lost_samples_segment_{k}": v for k, v in self.lost.items()}}
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -251,8 +279,9 @@ class RecorderNode(Node):
             self.write_error = self.write_error or f"cannot finish the bag {self.bag.path}: {exc}"
         lost = sum(self.lost.values())
         print(f"[recorder] closed {self.bag.path}: {self.bag.message_count} messages, "
-              f"{sum(self.samples.values())} state samples, {lost} lost", file=sys.stderr,
-              flush=True)
+              f"{sum(self.samples.values())} state samples, {lost} lost"
+              + (f", {self.unauthentic} not the run's (tags that do not verify): not recorded"
+                 if self.unauthentic else ""), file=sys.stderr, flush=True)
 
 
 def spin_until_signal(node: "RecorderNode", stop: StopSignal, drain_s: float = 1.0) -> None:
@@ -335,6 +364,7 @@ def main(args: list[str] | None = None) -> None:
         rclpy.try_shutdown()
         sys.exit(EXIT_CONFIG)
     try:
+        freeze_heap()
         spin_until_signal(node, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

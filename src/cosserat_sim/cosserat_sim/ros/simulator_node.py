@@ -394,6 +394,16 @@ class SimulatorNode(SimulatorReporting, Node):
         if self.started or self.done.done():
             return
         now = wallclock.perf_counter()
+        topic = wire.state_topic(self.segments[0], self.params.namespace)
+        publishers = self.get_publishers_info_by_topic(topic)
+        if len(publishers) > 1:  # this node's own publisher is one of them
+            names = ", ".join(sorted({f"{p.node_namespace.rstrip('/')}/{p.node_name}"
+                                      for p in publishers}))
+            self._fail(f"{len(publishers) - 1} other publisher(s) of states on {topic} (among "
+                       f"{names}): another run on this ROS_DOMAIN_ID and namespace? Two would "
+                       f"steer each other: use another --domain-id or --namespace",
+                       code=EXIT_STARTUP_FAILED)
+            return
         gone = vanished(self, self.wait, self.seen_nodes)
         if gone:
             message = (f"required node(s) {', '.join(gone)} exited during start-up: stopping "
@@ -865,7 +875,7 @@ class SimulatorNode(SimulatorReporting, Node):
 def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
-    from arm_interface.ros_params import StopSignal, close_node, die_with_parent
+    from arm_interface.ros_params import StopSignal, close_node, die_with_parent, freeze_heap
 
     die_with_parent()
     rclpy.init(args=sys.argv if argv is None else argv,
@@ -881,6 +891,7 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
             return EXIT_RUN_FAILED
         executor = exit_on_config_error("simulator", lambda: make_executor(node))
+        freeze_heap()
         spin_until(executor, node.done, stop=stop, between=node.heartbeat.beat)
         if not node.done.done():
             node.stop_requested(stop.signal_name or "shutdown")

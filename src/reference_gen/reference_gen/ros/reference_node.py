@@ -23,6 +23,7 @@ Run: ``python -m reference_gen.ros.reference_node --ros-args -p scenario:=bendin
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import numpy as np
@@ -33,7 +34,7 @@ from rclpy.task import Future
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from arm_interface import wire
+from arm_interface import command_auth, wire
 from arm_interface.ros_wire import pack_reference, qos_profile
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
@@ -42,6 +43,7 @@ from arm_interface.ros_params import (
     close_node,
     declare_typed,
     exit_on_config_error,
+    freeze_heap,
     make_executor,
     spin_until,
 )
@@ -68,6 +70,13 @@ class ReferenceNode(Node):
         #: last sample index needed: n steps, plus t_{n+1} for the answer to the final state
         self.last_index = int(round(duration / self.dt)) + 1
         qos = qos_profile("reference")
+        # the run key (soft-arm launch gives it): each segment's window carries its tag
+        run_key = os.environ.get(command_auth.RUN_KEY_ENV, "")
+        try:
+            self.keys = ({k: command_auth.segment_key(run_key, k)
+                          for k in range(1, self.arm.n_segments + 1)} if run_key else None)
+        except ValueError:
+            raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
         self.pubs = {
             k: self.create_publisher(JointTrajectory, wire.reference_topic(k, self.params.namespace), qos)
             for k in range(1, self.arm.n_segments + 1)
@@ -109,7 +118,12 @@ class ReferenceNode(Node):
         for k, pub in self.pubs.items():
             nodes = self.arm.segment_nodes(k)
             strain, rate, accel = self.scenario.evaluate(times, nodes)
-            pub.publish(pack_reference(times, [int(j) for j in nodes], strain, rate, accel))
+            msg = pack_reference(times, [int(j) for j in nodes], strain, rate, accel)
+            if self.keys is not None:
+                msg.header.frame_id = command_auth.reference_tag(
+                    self.keys[k], [wire.seconds_to_nanoseconds(x) for x in times],
+                    msg.joint_names, strain, rate, accel)
+            pub.publish(msg)
         self.window_start = start
         self.get_logger().info(
             f"published {self.scenario.name} reference t = {times[0]:.3f} .. {times[-1]:.3f} s "
@@ -148,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
                       flush=True)
                 gone.set_result(True)
 
+        freeze_heap()
         spin_until(executor, gone, between=watch, stop=stop)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass

@@ -13,11 +13,12 @@ sample stamps: BDF reference history at rest on the current reference, error int
 Parameters: ``segment`` (1..n_segments), the gains ``p1 v1 p2 v2 km1 km2 i1 i2``,
 ``reference_rate`` (bdf | analytic) and the arm parameters (arm_interface.ros_params.
 ARM_PARAMETERS: arm, actuation, n_nodes, dt, tip_radius, namespace: the controller's model of the
-arm); run it with ``-p use_sim_time:=true``. The node is named ``segment_controller_<segment>``
+arm). It never reads its clock (everything is keyed on the state stamps), so it runs without
+``use_sim_time``: a /clock subscription would only wake it once more per step. The node is named ``segment_controller_<segment>``
 unless remapped (``-r __node:=...``), so config/nodes.yaml's per-node keys apply to
 ``ros2 run segment_controller segment_controller --ros-args -p segment:=3``.
 Run: ``python -m segment_controller.ros.controller_node --ros-args -p segment:=3
--r __ns:=/arm -p use_sim_time:=true``
+-r __ns:=/arm``
 
 Only the matched driver: with a segment key (environment, arm_interface.command_auth) a state
 whose tag does not verify is dropped and counted; every command is tagged. A state stamp that
@@ -27,6 +28,7 @@ driver has been gone from the graph for 1 s, and on SIGINT/SIGTERM.
 """
 from __future__ import annotations
 
+import hmac
 import os
 from dataclasses import dataclass
 import sys
@@ -59,6 +61,7 @@ from arm_interface.ros_params import (
     declare_arm_parameters,
     declare_typed,
     exit_on_config_error,
+    freeze_heap,
     make_executor,
     spin_until,
 )
@@ -75,13 +78,17 @@ STAMP_TOLERANCE_NS = 1000
 class _Trajectory:
     """One received reference window: integer-ns sample times and the (T, n, 6) arrays."""
 
-    def __init__(self, msg: JointTrajectory, nodes: tuple[int, ...]):
+    def __init__(self, msg: JointTrajectory, nodes: tuple[int, ...], key: bytes | None = None):
         times, ref_nodes, strain, rate, accel = unpack_reference(msg)
         if tuple(ref_nodes) != nodes:
             raise WireError(f"reference covers nodes {ref_nodes}, this segment owns {nodes}")
         start = time_ns(msg.header.stamp)
         self.t_ns = np.array([start + duration_ns(p.time_from_start) for p in msg.points],
                              dtype=np.int64)
+        if key is not None and not hmac.compare_digest(
+                command_auth.reference_tag(key, self.t_ns, msg.joint_names, strain, rate, accel),
+                str(msg.header.frame_id)):
+            raise WireError("not tagged with this segment's key (not the run's reference node)")
         self.strain = strain
         self.rate = rate if rate is not None else np.zeros_like(strain)
         self.accel = accel if accel is not None else np.zeros_like(strain)
@@ -89,6 +96,8 @@ class _Trajectory:
         # the scenario's own area rule A/A0 = 1/|v_bar| (reference_gen.scenarios.reference),
         # for the whole window at once: (T, n)
         self.area = 1.0 / np.linalg.norm(strain[:, :, :3], axis=2)
+        if not (np.isfinite(self.area).all() and (self.area > 0.0).all()):
+            raise WireError("reference strain has a zero stretch |v| (no area A/A0 = 1/|v|)")
         self._samples: dict[int, SegmentReference] = {}
 
     def index(self, t_ns: int) -> int | None:
@@ -98,12 +107,15 @@ class _Trajectory:
         return None
 
     def sample(self, i: int) -> SegmentReference:
-        """The reference at sample i (immutable; cached: step i's "next" is step i+1's "now")."""
+        """The reference at sample i (immutable; cached: step i's "next" is step i+1's "now").
+        The window was checked whole when it arrived (unpack_reference: shapes, finite values;
+        the area above), so a sample skips SegmentReference's per-object checks (14 % of a
+        controller's busy time in a profile)."""
         ref = self._samples.get(i)
         if ref is None:
             if len(self._samples) > 4:
                 self._samples.clear()
-            ref = self._samples[i] = SegmentReference(
+            ref = self._samples[i] = SegmentReference._trusted(
                 int(self.t_ns[i]) / 1e9, self.nodes, self.strain[i], self.rate[i],
                 self.accel[i], self.area[i])
         return ref
@@ -243,7 +255,7 @@ class SegmentControllerNode(Node):
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
-            trajectory = _Trajectory(msg, self.nodes)
+            trajectory = _Trajectory(msg, self.nodes, self.key)
         except (WireError, ValueError) as exc:
             self.get_logger().error(f"rejected reference: {exc}")
             return
@@ -416,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
                 gone.set_result(True)
 
         if spin_until(executor, node.reference_received, between=watch, stop=stop):
+            freeze_heap()
             node.subscribe_state()
             spin_until(executor, gone, between=watch, stop=stop)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):

@@ -79,7 +79,7 @@ def floor_commands(s: FloorSettings, n_segments: int) -> list[tuple[str, list[st
         name = f"segment_controller_{k}"
         cmds.append((name, [py, "-m", CONTROLLER_MODULE] + _ros_args(
             name, ns, {"executor": s.executor, **arm, "segment": k, "tagged": s.tagged,
-                       "command_readers": 2 if s.record else 1, "use_sim_time": True})))
+                       "command_readers": 2 if s.record else 1, "use_sim_time": False})))
     wait = [f"segment_controller_{k}" for k in range(1, n_segments + 1)]
     if s.record:
         wait.append("recorder")

@@ -1,11 +1,11 @@
 """Node ``segment_controller_<k>`` of the DDS floor: a segment controller that echoes, no law.
 
 ``python -m soft_arm.floor.ros.controller_node --ros-args -r __node:=segment_controller_3
--r __ns:=/arm -p segment:=3 -p use_sim_time:=true``
+-r __ns:=/arm -p segment:=3``
 
 The subscriptions and publication of segment_controller.ros.controller_node with the same QoS:
 ``<ns>/segment_<k>/state``, ``<ns>/segment_<k>/reference`` (nobody publishes one in the floor),
-``/clock`` (``use_sim_time``), the driver's heartbeat (DriverWatch); it publishes
+the driver's heartbeat (no ``/clock``: the real controllers run without sim time) (DriverWatch); it publishes
 ``<ns>/segment_<k>/command``. As the real controller's hot path, the state is taken raw (CDR
 bytes) and the command published as bytes: built once (the segment's actuation names, zero
 effort), stamped with the state's stamp bytes; an exact repeat is skipped, as the real
