@@ -33,6 +33,7 @@ def test_saturation_and_rate_limit_per_component_group():
     np.testing.assert_allclose(second, [[1.0, -1.0, 0.2, 0.01, -0.01, 0.005]])
     np.testing.assert_allclose(model.step(u), second)  # held at the saturation
     assert model.saturated_samples == 3 * 4
+    assert model.rate_limited_samples == 2  # the two clipped forces, on the first step only
 
 
 def test_bad_settings_are_rejected():

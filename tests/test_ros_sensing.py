@@ -57,6 +57,19 @@ def _read(bag):
     return states, backbone
 
 
+def _final_simulator_status(bag) -> dict:
+    """The values of the last ``soft_arm/simulator`` status on /diagnostics (rosbags)."""
+    last = None
+    with AnyReader([bag]) as reader:
+        for conn, _t, raw in reader.messages():
+            if conn.topic == "/diagnostics":
+                for status in reader.deserialize(raw, conn.msgtype).status:
+                    if status.name == "soft_arm/simulator":
+                        last = {v.key: v.value for v in status.values}
+    assert last is not None, "no simulator status recorded"
+    return last
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     from segment_controller.estimation import EstimatorSettings
@@ -110,6 +123,10 @@ def test_distributed_sensing_equals_in_process(runs):
         np.testing.assert_allclose(backbone[stamp], result.positions[i], rtol=0, atol=1e-9,
                                    err_msg=f"backbone at step {i}")
     assert gaps > 0 and channels == SENSED * arm.n_segments * len(result.time) - SENSED * gaps
+    # the simulator says on /diagnostics what its sensor model did (no actuator model: -1)
+    final = _final_simulator_status(out / "bag")
+    assert int(final["sensor_dropped_samples"]) == gaps, final
+    assert int(final["actuator_saturated_samples"]) == -1, final
     # the controllers acted (the arm bends): not a run that stayed at rest
     assert np.abs(result.strain[-1][:, 3:5]).max() > 1.0
 

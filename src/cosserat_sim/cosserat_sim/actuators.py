@@ -70,6 +70,7 @@ class ActuatorModel:
         self._max_step = settings.rate_limits() * dt
         self.output = np.zeros((rows, 6))
         self.saturated_samples = 0  #: node-component samples clipped so far
+        self.rate_limited_samples = 0  #: node-component samples slowed by the rate limit
 
     def step(self, command) -> np.ndarray:
         """Advance over one step with ``command`` (rows, 6) held; returns a(t_{i+1}) (a copy)."""
@@ -79,6 +80,8 @@ class ActuatorModel:
         clipped = np.clip(u, -self._limits, self._limits)
         self.saturated_samples += int(np.count_nonzero(clipped != u))
         target = self._phi * self.output + (1.0 - self._phi) * clipped
-        change = np.clip(target - self.output, -self._max_step, self._max_step)
+        wanted = target - self.output
+        change = np.clip(wanted, -self._max_step, self._max_step)
+        self.rate_limited_samples += int(np.count_nonzero(change != wanted))
         self.output = self.output + change
         return self.output.copy()

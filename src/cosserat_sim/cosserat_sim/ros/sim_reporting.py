@@ -91,6 +91,12 @@ class SimulatorReporting:
             "max_moment_limit_nm": float(self.limits[1:, 3:].max()),
             "command_timeouts": sum(self.timeouts.values()),
             "deadline_misses": self.deadline_misses,
+            # the hardware models (off by default: -1): what the sensors and actuators did
+            "sensor_dropped_samples": -1 if self.sensors is None else self.sensors.dropped,
+            "actuator_saturated_samples": (-1 if self.actuators is None
+                                           else self.actuators.saturated_samples),
+            "actuator_rate_limited_samples": (-1 if self.actuators is None
+                                              else self.actuators.rate_limited_samples),
             "steps_per_s": (self.step_index / wall) if wall > 0 else 0.0,
             "recent_steps_per_s": self.recent_rate,
             "wall_time_s": wall,
