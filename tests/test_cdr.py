@@ -87,6 +87,14 @@ def test_decode_reads_rclpy_bytes(case):
         assert not cdr.NamesMatcher(names[::-1]).matches(view.names_raw) or names == names[::-1]
     assert np.array_equal(view.position, pos) and np.array_equal(view.velocity, vel)
     assert np.array_equal(view.effort, eff)
+    # the hot path: the expected names recognized in one compare, the same fields
+    fast = cdr.decode_joint_state(data, matcher)
+    assert fast.names_matched and fast.names() == names and fast.frame_id == frame_id
+    assert np.array_equal(fast.position, pos) and np.array_equal(fast.effort, eff)
+    if names:
+        other = cdr.decode_joint_state(data, cdr.NamesMatcher(names[:-1] + ["zz"]))
+        assert not other.names_matched and other.names() == names
+        assert np.array_equal(other.velocity, vel)
 
 
 def test_decode_refuses_malformed_bytes_with_a_reason():
@@ -177,3 +185,27 @@ def test_reader_takes_its_own_layout_and_leaves_the_rest_to_the_general_path():
     assert state_reader.read(rclpy_serialization.serialize_message(msg)) is None
     sparse = pack_measurement(None, 4.5, [(70, 75), (76, 80)], rng.normal(size=(2, 6)), None)
     assert state_reader.read(rclpy_serialization.serialize_message(sparse)) is None
+
+
+def test_tag_check_takes_only_the_segments_own_tags_whatever_the_layout():
+    from arm_interface import command_auth, wire_bytes
+    from arm_interface.ros_wire import pack_measurement
+
+    run_key = command_auth.new_run_key()
+    keys = {k: command_auth.segment_key(run_key, k) for k in (1, 2)}
+    check = wire_bytes.TagCheck(keys)
+    writer = wire_bytes.SegmentStateWriter(tuple(range(10)), tagged=True)
+    for i in range(3):  # the same layout again and again (recognized in one compare)
+        data = writer.encode(i * 100_000_000, np.full((10, 6), float(i)), np.ones((10, 6)),
+                             keys[1])
+        assert check.authentic(1, "state", data)
+        assert not check.authentic(2, "state", data)  # segment 2's key: not this tag
+    # the layout changes (sparse, no rates, rclpy's bytes): parsed, and checked the same way
+    msg = pack_measurement(None, 0.3, [(0, 4), (5, 9)], np.ones((2, 6)), None)
+    msg.header.frame_id = command_auth.tag(keys[1], 300_000_000, msg.name,
+                                           bytes(msg.position) + bytes(msg.velocity))
+    assert check.authentic(1, "state", rclpy_serialization.serialize_message(msg))
+    msg.position[0] = 2.0  # one value changed after tagging
+    assert not check.authentic(1, "state", rclpy_serialization.serialize_message(msg))
+    assert not check.authentic(1, "state", b"\x00\x01\x00\x00garbage")
+    assert not check.authentic(3, "state", data)  # no key for segment 3

@@ -98,6 +98,15 @@ class NamesMatcher:
         got = np.frombuffer(raw, dtype=np.uint8)
         return not np.any((got ^ self._expected) & self._mask)
 
+    def matches_at(self, data: bytes, offset: int) -> bool:
+        """Whether ``data`` holds exactly these names from ``offset`` (a 4-aligned offset of a
+        ``string[]``): one compare, no parse."""
+        end = offset + len(self.block)
+        if end > len(data):
+            return False
+        got = np.frombuffer(data, dtype=np.uint8, count=len(self.block), offset=offset)
+        return not np.any((got ^ self._expected) & self._mask)
+
 
 class JointStateEncoder:
     """sensor_msgs/JointState bytes of fixed ``names``, array lengths and frame_id length.
@@ -162,6 +171,7 @@ class JointStateView:
     position: np.ndarray
     velocity: np.ndarray
     effort: np.ndarray
+    names_matched: bool = False  #: the names are the ``expected`` ones given to the decoder
 
     @property
     def stamp_ns(self) -> int:
@@ -183,8 +193,10 @@ def _parse_names(raw: bytes) -> list[str]:
     return out
 
 
-def decode_joint_state(data: bytes) -> JointStateView:
-    """The fields of JointState bytes (little-endian CDR); raises CdrError when malformed."""
+def decode_joint_state(data: bytes, expected: NamesMatcher | None = None) -> JointStateView:
+    """The fields of JointState bytes (little-endian CDR); raises CdrError when malformed.
+    ``expected``: names to recognize in one compare instead of a parse per name (the hot path;
+    ``names_matched`` says whether they were found)."""
     try:
         if data[:2] != b"\x00\x01":
             raise CdrError(f"not little-endian plain CDR (encapsulation {bytes(data[:4])!r})")
@@ -196,15 +208,20 @@ def decode_joint_state(data: bytes) -> JointStateView:
         at += n
         at += _pad(at, 4)
         names_at = at
-        (count,) = struct.unpack_from("<I", data, at)
-        at += 4
-        for _ in range(count):
-            at += _pad(at, 4)
-            (n,) = struct.unpack_from("<I", data, at)
-            if n < 1 or at + 4 + n > len(data):
-                raise CdrError("bad name string")
-            at += 4 + n
-        names_raw = bytes(data[names_at:at])
+        matched = expected is not None and expected.matches_at(data, names_at)
+        if matched:
+            names_raw = expected.block
+            at = names_at + len(names_raw)
+        else:
+            (count,) = struct.unpack_from("<I", data, at)
+            at += 4
+            for _ in range(count):
+                at += _pad(at, 4)
+                (n,) = struct.unpack_from("<I", data, at)
+                if n < 1 or at + 4 + n > len(data):
+                    raise CdrError("bad name string")
+                at += 4 + n
+            names_raw = bytes(data[names_at:at])
         arrays = []
         for _ in range(3):
             at += _pad(at, 4)
@@ -218,7 +235,7 @@ def decode_joint_state(data: bytes) -> JointStateView:
             at += 8 * n
     except (struct.error, UnicodeDecodeError, IndexError) as exc:
         raise CdrError(f"malformed JointState bytes: {exc}") from None
-    return JointStateView(sec, nanosec, frame_id, names_raw, *arrays)
+    return JointStateView(sec, nanosec, frame_id, names_raw, *arrays, names_matched=matched)
 
 
 class PoseArrayEncoder:

@@ -82,7 +82,7 @@ class SegmentReader:
         self.matcher = cdr.NamesMatcher(self.names)
 
     def read(self, data: bytes) -> tuple[cdr.JointStateView, np.ndarray] | None:
-        view = cdr.decode_joint_state(data)
+        view = cdr.decode_joint_state(data, self.matcher)
         n6 = 6 * self.n
         if self.kind == "state":
             ok = view.position.size == n6 and view.velocity.size == n6 and not view.effort.size
@@ -90,7 +90,7 @@ class SegmentReader:
         else:
             ok = view.effort.size == n6 and not view.position.size and not view.velocity.size
             values = view.effort
-        if not ok or not self.matcher.matches(view.names_raw):
+        if not ok or not view.names_matched:
             return None
         return view, values.reshape(self.n, 6).copy()
 
@@ -105,12 +105,11 @@ class SegmentReader:
 class TagCheck:
     """Is a state's or command's bytes tagged with its segment's key? For a reader that knows
     the keys but not the layouts (the recorder: any layout, sparse included). The names' bytes
-    are parsed once per distinct layout (cached on their CDR, which a driver's encoder repeats
-    byte for byte)."""
+    are parsed once per layout: each topic's last names are recognized in one compare."""
 
     def __init__(self, keys: dict[int, bytes]) -> None:
         self.keys = dict(keys)
-        self._names: dict[bytes, bytes] = {}
+        self._last: dict[tuple[int, str], tuple[cdr.NamesMatcher, bytes]] = {}
 
     def authentic(self, k: int, kind: str, data: bytes) -> bool:
         """Whether ``data`` (JointState bytes on segment ``k``'s ``kind`` topic, "state" or
@@ -118,15 +117,17 @@ class TagCheck:
         key = self.keys.get(k)
         if key is None:
             return False
+        last = self._last.get((k, kind))
         try:
-            view = cdr.decode_joint_state(data)
+            view = cdr.decode_joint_state(data, None if last is None else last[0])
         except cdr.CdrError:
             return False
-        names = self._names.get(view.names_raw)
-        if names is None:
-            if len(self._names) > 256:
-                self._names.clear()
-            names = self._names[view.names_raw] = "\n".join(view.names()).encode()
+        if view.names_matched:
+            names = last[1]
+        else:
+            parsed = view.names()
+            names = "\n".join(parsed).encode()
+            self._last[(k, kind)] = (cdr.NamesMatcher(parsed), names)
         values = (view.position.tobytes() + view.velocity.tobytes() if kind == "state"
                   else view.effort.tobytes())
         return command_auth.verify_bytes(key, view.stamp_ns, names, values, view.frame_id)
