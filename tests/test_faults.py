@@ -221,7 +221,8 @@ def _driver_statuses(series) -> list[dict]:
 
 # ---- 1. a failed segment: SIGKILL, passive, reported, the rest tracks, a restart rejoins ------
 KILLED = 4
-KILL_DURATION_S = 120.0  # the bending period, 1200 lockstep steps: room for a restart (~5 s wall)
+KILL_DURATION_S = 300.0  # 3000 lockstep steps: a restart takes ~5 s of wall time, i.e. up to
+# ~2000 steps at 400 steps/s, and the check after it needs 200 (the run takes 8-30 s)
 KILL_AT_STEP = 50
 
 
