@@ -157,14 +157,7 @@ class RecorderNode(Node):
             parsed[1] in self.latest_ns else 0
         write = self._write
         if self.tags is not None and parsed is not None and parsed[2] in ("state", "command"):
-            k, kind, authentic = parsed[1], parsed[2], self.tags.authentic
-
-            def write(topic: str, data: bytes, log_ns: int, publish_ns: int, seg: int,
-                      _k: int = k, _kind: str = kind) -> None:
-                if authentic(_k, _kind, data):
-                    self._write(topic, data, log_ns, publish_ns, seg)
-                else:
-                    self.unauthentic += 1
+            write = self._authentic_writer(parsed[1], parsed[2])
 
         if self.executor_kind == "single":
             def on_message(data: bytes, info: dict, _topic: str = topic, _k: int = segment) -> None:
@@ -179,6 +172,18 @@ class RecorderNode(Node):
                 write(_topic, data, now, now, _k)
 
         self._subscriptions_by_topic[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+
+    def _authentic_writer(self, k: int, kind: str):
+        """``_write`` for segment k's ``kind`` topic that drops (and counts) what its tag does
+        not prove to be the run's own."""
+        authentic = self.tags.authentic
+
+        def write(topic: str, data: bytes, log_ns: int, publish_ns: int, seg: int) -> None:
+            if authentic(k, kind, data):
+                self._write(topic, data, log_ns, publish_ns, seg)
+            else:
+                self.unauthentic += 1
+        return write
 
     def _write(self, topic: str, data: bytes, log_ns: int, publish_ns: int, k: int) -> None:
         if self.write_error is not None:
