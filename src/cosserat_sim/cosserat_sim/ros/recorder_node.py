@@ -12,7 +12,10 @@ MCAP file and metadata.yaml. Log time = receive time (system clock, ns since the
 time = the DDS source timestamp with ``-p executor:=single``; the receive time with the
 default ``events`` (rclpy's EventsExecutor cannot pass message info).
 
-Completeness (DESIGN.md section 6): after each state sample written, the recorder publishes on
+Completeness (DESIGN.md section 6): before step 0 the recorder publishes READY (-1) on its
+acknowledgement topic, every 0.25 s, once each segment's command subscription has matched a
+publisher (a run of 30 steps lasts a quarter of a second: a subscription still matching then
+misses the commands). After each state sample written, the recorder publishes on
 ``<ns>/recorder/ack`` (std_msgs/Int64, reliable) the stamp (ns) of the newest sample it holds
 from *every* segment; a lockstep simulator does not run more than its ``record_window`` ahead of
 it, so a stalled recorder pauses the run instead of losing samples. It counts gaps in each
@@ -38,6 +41,7 @@ import time
 
 import rclpy
 import rclpy.executors
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -65,6 +69,10 @@ from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
 
 #: a state stamp more than this many sample periods after the last is not the driver's next sample
 MAX_GAP = 20
+
+#: The acknowledgement a recorder sends before the first sample: every command publisher is
+#: matched, so the run may start (cosserat_sim.ros.simulator_node waits for it before step 0).
+READY = -1
 
 #: Subscriber history depth: large, so a burst is not overwritten before the callback runs.
 RECORD_DEPTH = 1000
@@ -122,8 +130,11 @@ class RecorderNode(Node):
         self.discovery_period = period
         self._discover()
         # acknowledgements are monotonic, so repeating the newest is harmless; it recovers one
-        # published before the driver's subscription matched (which would stall the lockstep)
-        self.create_timer(0.25, self._repeat_ack)
+        # published before the driver's subscription matched (which would stall the lockstep),
+        # says READY before step 0, and tells a waiting driver the recorder is alive. On the
+        # steady clock: with use_sim_time a node's timers run on /clock, which stands still
+        # before step 0 and while the driver waits
+        self.create_timer(0.25, self._repeat_ack, clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.executor_kind == "single":
             self.create_timer(period, self._discover)
             self.create_timer(0.1, self.bag.maybe_flush)
@@ -234,6 +245,18 @@ class RecorderNode(Node):
     def _repeat_ack(self) -> None:
         if self.acked_ns >= 0:
             self.ack_pub.publish(self.ack_msg)
+        elif self._commands_matched():
+            self.ack_pub.publish(Int64(data=READY))  # nothing held yet, but nothing would be lost
+
+    def _commands_matched(self) -> bool:
+        """Whether every segment's command subscription has matched a publisher (a controller's):
+        before that, a command published at step 0 could be lost, so the recorder does not say
+        READY (the simulator waits for it before step 0)."""
+        for k in range(1, self.n_segments + 1):
+            sub = self._subscriptions_by_topic.get(wire.command_topic(k, self.namespace))
+            if sub is None or sub.get_publisher_count() < 1:
+                return False
+        return True
 
     def publish_diagnostics(self, final: bool = False) -> None:
         lost = sum(self.lost.values())

@@ -123,6 +123,8 @@ MODES = ("lockstep", "realtime")
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 #: s after every subscriber matched that the recorder's acknowledgement publisher is waited for
 ACK_DISCOVERY_S = 2.0
+#: s after that the recorder's READY (every command publisher matched) is waited for
+RECORDER_READY_S = 5.0
 #: s without an acknowledgement (the recorder repeats its newest every 0.25 s) before the
 #: recorder is taken for gone and the run stops (a stall of a second or two comes back)
 RECORDER_LAPSE_S = 5.0
@@ -236,6 +238,8 @@ class SimulatorNode(SimulatorReporting, Node):
         self.record_ack_ns = -1
         self.record_lag_max = 0
         self.last_ack_wall: float | None = None  # perf_counter of the newest acknowledgement
+        self.recorder_ready = False  # an acknowledgement came (READY before step 0: -1)
+        self.ready_warned = False
         self.ack_sub = None
         if self.recorder is not None:
             self.ack_sub = self.create_subscription(
@@ -426,6 +430,18 @@ class SimulatorNode(SimulatorReporting, Node):
         if (self.ack_sub is not None and self.ack_sub.get_publisher_count() < 1
                 and now - self.matched_since < ACK_DISCOVERY_S):
             return  # the recorder is matched; its acknowledgement publisher may be on its way
+        if (self.ack_sub is not None and self.ack_sub.get_publisher_count() >= 1
+                and (not self.recorder_ready or self.backbone_pub.get_subscription_count() < 1)):
+            # the recorder says READY once every command publisher is matched (else a short
+            # run's first commands could go unrecorded); its backbone subscription too
+            if now - self.matched_since < RECORDER_READY_S:
+                return
+            if not self.ready_warned:
+                self.ready_warned = True
+                self.get_logger().warning(
+                    f"the recorder has not matched every command publisher and the backbone "
+                    f"within {RECORDER_READY_S:g} s: starting; early messages may be missing "
+                    f"from the bag")
         self.startup_timer.cancel()
         self._start()
 
@@ -507,6 +523,7 @@ class SimulatorNode(SimulatorReporting, Node):
 
     def _on_record_ack(self, msg: Int64) -> None:
         self.last_ack_wall = wallclock.perf_counter()
+        self.recorder_ready = True
         if msg.data <= self.record_ack_ns:
             return
         self.record_ack_ns = int(msg.data)
