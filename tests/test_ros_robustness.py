@@ -69,6 +69,18 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _describe(pid: int) -> str:
+    """A live process's module, state and kernel wait channel (for a failure message)."""
+    try:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        wchan = Path(f"/proc/{pid}/wchan").read_text()
+    except OSError as exc:
+        return f"gone ({exc})"
+    module = cmd[cmd.index(b"-m") + 1].decode() if b"-m" in cmd else b" ".join(cmd).decode()
+    return f"{module} state {state} wchan {wchan}"
+
+
 def _wait_gone(domain_id: int, timeout: float, pids: list[int] | None = None) -> float | None:
     """Seconds until every process of ``pids`` (default: the run's, found now) has exited."""
     pids = _processes(domain_id) if pids is None else pids
@@ -227,10 +239,11 @@ def test_launcher_killed_leaves_no_node(tmp_path, ros_domain_id):
         assert len(pids) == 11
         os.kill(run.proc.pid, signal.SIGKILL)
         gone_after = _wait_gone(ros_domain_id, timeout=30.0, pids=pids)
+        lingering = {p: _describe(p) for p in pids if _alive(p)}  # before cleanup kills them
     finally:
         run.cleanup()
     print(f"every node gone {gone_after} s after the launcher's SIGKILL")
-    assert gone_after is not None, _processes(ros_domain_id)
+    assert gone_after is not None, lingering
     # the bag was closed (SIGTERM from the kernel: a clean stop), so it is readable
     assert (tmp_path / "run" / "bag" / "metadata.yaml").exists()
     assert _states(tmp_path / "run" / "bag")[1]

@@ -439,6 +439,38 @@ def die_with_parent() -> None:
         return
     if os.getppid() != int(parent):  # the launcher died before the request took effect
         os.kill(os.getpid(), signal.SIGTERM)
+    _watch_parent(int(parent))
+
+
+#: s a node may take to stop after its launcher died before it is ended outright
+ORPHAN_EXIT_S = 10.0
+
+
+def _watch_parent(parent: int) -> None:
+    """A second line behind PR_SET_PDEATHSIG: a thread that polls the parent PID every 0.5 s.
+    Once the launcher is gone it sends this process SIGTERM (the clean stop, should the death
+    signal have gone missing) and, if the process is still here ORPHAN_EXIT_S later, prints its
+    stacks and ends it (exit 1). Seen once in a loaded suite run: a simulator was still alive
+    30 s after its launcher's SIGKILL, without having logged the stop."""
+    import os
+    import signal
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(ORPHAN_EXIT_S)
+        print(f"the launcher is gone and this process did not stop within {ORPHAN_EXIT_S:g} s: "
+              f"exiting (stacks follow)", file=sys.stderr, flush=True)
+        try:
+            faulthandler.dump_traceback(all_threads=True)
+        except (OSError, ValueError, AttributeError):
+            pass
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def freeze_heap() -> None:
