@@ -47,12 +47,12 @@ RUNS = {
 }
 
 
-def _launch(out, domain_id: int, sim_params: list[str]) -> subprocess.CompletedProcess:
+def _launch(out, domain_id: int, sim_params: list[str], *extra: str) -> subprocess.CompletedProcess:
     """One `soft-arm launch bending` run with its report (figures included); the launcher (and
     with it every node: parent-death signal) is ended by its PID if it outlives the timeout."""
     cmd = [sys.executable, "-m", "soft_arm.launcher", "bending", "--N", str(N_NODES),
            "--duration", str(DURATION_S), "--out", str(out), "--domain-id", str(domain_id),
-           "--controller-param", "estimator:=true"]
+           "--controller-param", "estimator:=true", *extra]
     for item in sim_params:
         cmd += ["--sim-param", item]
     proc = subprocess.Popen(cmd, env=_env(domain_id), stdout=subprocess.PIPE,
@@ -253,18 +253,9 @@ def test_realtime_drops_are_the_sensings_not_the_recordings(tmp_path, ros_domain
     (``sensor_dropped_samples`` on /diagnostics) and the report explains that many missing
     states and commands by them: the bag is complete, and it says why samples are absent."""
     out = tmp_path / "rt"
-    cmd = [sys.executable, "-m", "soft_arm.launcher", "bending", "--N", str(N_NODES),
-           "--duration", "3.0", "--mode", "realtime", "--out", str(out), "--domain-id",
-           str(ros_domain_id), "--controller-param", "estimator:=true", "--no-figures",
-           "--sim-param", "sensor_drop_probability:=0.2", "--sim-param", "sensor_seed:=3"]
-    proc = subprocess.Popen(cmd, env=_env(ros_domain_id), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
-        text, _ = proc.communicate(timeout=240)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
+    proc = _launch(out, ros_domain_id, ["sensor_drop_probability:=0.2", "sensor_seed:=3"],
+                   "--mode", "realtime", "--no-figures")
+    text = proc.stdout + proc.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     topics = metrics["completeness"]["topics"]
     dropped = {k: topics[f"/arm/segment_{k}/state"]["explained_by_sensor_drops"]
