@@ -65,6 +65,8 @@ CASES = [
     ("ctl-segment-missing", CONTROLLER, [], "segment", "missing"),
     ("ctl-negative-gain", CONTROLLER, ["-p", "segment:=1", "-p", "v2:=-0.5"], "v2", ">= 0"),
     ("ctl-unknown-gains", CONTROLLER, ["-p", "segment:=1", "-p", "gains:=fast"], "gains", "paper"),
+    ("ctl-negative-adaptation-time", CONTROLLER,
+     ["-p", "segment:=1", "-p", "adaptation_time:=-8.0"], "adaptation_time", ">= 0"),
     ("ctl-n-not-divisible", CONTROLLER, ["-p", "segment:=1", "-p", "n_nodes:=50"], "n_nodes",
      "multiple"),
     ("ctl-yaml-negative-radius", CONTROLLER, ["-p", "segment:=1", "{bad:tip_radius=-0.0005}"],

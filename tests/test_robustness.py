@@ -4,7 +4,14 @@ import json
 import numpy as np
 import pytest
 
-from soft_arm.robustness import CASES, case_settings, main, noise_sigma, reference_ranges
+from soft_arm.robustness import (
+    ADAPTATION_TIME,
+    CASES,
+    case_settings,
+    main,
+    noise_sigma,
+    reference_ranges,
+)
 
 
 def test_every_case_is_a_valid_run_and_changes_what_it_says():
@@ -13,6 +20,7 @@ def test_every_case_is_a_valid_run_and_changes_what_it_says():
     everything = case_settings("bending", "all_at_once", duration=1.0)
     assert everything.initial == "rest" and everything.plant_youngs_scale == 1.3
     assert everything.actuators.lag == 1.0 and everything.law_options.actuator_lag == 1.0
+    assert everything.law_options.adaptation_time == ADAPTATION_TIME > 0.0
     s = everything.sensors
     assert not s.publish_rates and s.drop_probability == 0.05 and s.sensed_nodes_per_segment == 2
     assert case_settings("bending", "nominal").initial == "reference"

@@ -2,7 +2,8 @@
 
 One lockstep run through `soft-arm launch` (real processes, real DDS) with seeded noise, no
 rates, 2 sensed channels per segment and dropped samples, against the in-process loop
-(soft_arm.experiment.run) with the same SensorSettings and EstimatorSettings():
+(soft_arm.experiment.run) with the same SensorSettings, EstimatorSettings() and adaptive
+feedforward (LawOptions.adaptation_time):
 
 - every recorded state is what the in-process sensor model measures from the in-process strains
   (same draws: one SensorModel, one measure call per sample), to 1e-9, a dropped sample being
@@ -29,6 +30,7 @@ from test_distributed import _env  # noqa: E402
 
 N_NODES = 40
 DURATION_S = 4.0  # hydrogel dt = 0.1 s: 40 steps
+ADAPTATION_TIME_S = 2.0  # the adaptive feedforward on, fast enough to move in 40 steps
 SIGMA = [1e-3, 1e-3, 1e-3, 0.2, 0.2, 0.2]  # about 1 % of the bending curvature range
 SENSED, DROP, SEED = 2, 0.1, 9
 
@@ -73,6 +75,7 @@ def _final_simulator_status(bag) -> dict:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     from segment_controller.estimation import EstimatorSettings
+    from segment_controller.law import LawOptions
     from soft_arm.experiment import RunSettings, run
 
     domain_id = int(os.environ["ROS_DOMAIN_ID"])
@@ -82,13 +85,15 @@ def runs(tmp_path_factory):
            f"sensor_seed:={SEED}"]
     cmd = [sys.executable, "-m", "soft_arm.launcher", "bending", "--N", str(N_NODES),
            "--duration", str(DURATION_S), "--out", str(out), "--domain-id", str(domain_id),
-           "--no-report", "--controller-param", "estimator:=true"]
+           "--no-report", "--controller-param", "estimator:=true",
+           "--controller-param", f"adaptation_time:={ADAPTATION_TIME_S}"]
     for item in sim:
         cmd += ["--sim-param", item]
     proc = subprocess.run(cmd, env=_env(domain_id), capture_output=True, text=True, timeout=240)
     result = run(RunSettings(scenario="bending", n_nodes=N_NODES, duration=DURATION_S,
                              initial="rest", sensors=_sensor_settings(),
-                             estimator=EstimatorSettings()))
+                             estimator=EstimatorSettings(),
+                             law_options=LawOptions(adaptation_time=ADAPTATION_TIME_S)))
     return proc, out, result
 
 

@@ -67,6 +67,8 @@ from arm_interface.description import (
     segment_section_properties,
 )
 
+from .adaptation import FeedforwardAdaptation
+
 if TYPE_CHECKING:
     from reference_gen.scenarios import SegmentReference
 
@@ -175,6 +177,9 @@ class LawOptions:
     a_d at t_{i+1} (the reference preview xbar(t_{i+1}) is already in a_d's feedforward); or
     ``feedforward``: only the feedforward part is inverted (a_ff(t_{i+1}) - phi a_ff(t_i)) /
     (1 - phi), the feedback passes through lagged.
+    adaptation_time: T_a (s) of the adaptive feedforward (segment_controller.adaptation; sampled
+    timing, active_stress; 0: off): the controller learns its own section's modulus scale from
+    its own tracking error and feeds forward (1 + theta) (K (xbar - x*) + B xbar_t).
     max_force (N), max_moment (N m): actuator saturation per component (0: none). The command is
     clamped to it, and the integral is not advanced at a node-component whose command is
     saturated in the direction the error would push it (conditional integration, anti-windup).
@@ -184,9 +189,10 @@ class LawOptions:
     lag_inversion: str = "full"
     max_force: float = 0.0
     max_moment: float = 0.0
+    adaptation_time: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("actuator_lag", "max_force", "max_moment"):
+        for name in ("actuator_lag", "max_force", "max_moment", "adaptation_time"):
             value = float(getattr(self, name))
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"LawOptions.{name} must be finite and >= 0, got {value}")
@@ -266,6 +272,10 @@ class SegmentController:
             raise TypeError(f"options must be LawOptions, got {type(options).__name__}")
         if options.actuator_lag > 0.0 and timing != "sampled":
             raise ValueError("the lag-aware feedforward (actuator_lag > 0) needs sampled timing")
+        if options.adaptation_time > 0.0 and (timing != "sampled"
+                                              or segment.actuation_model != "active_stress"):
+            raise ValueError("the adaptive feedforward (adaptation_time > 0) needs sampled "
+                             "timing and the active_stress actuation model")
         self._options = options
         self._phi = math.exp(-segment.dt / options.actuator_lag) if options.actuator_lag else 0.0
         self._limits = options.limits()
@@ -292,6 +302,9 @@ class SegmentController:
         self._gain_km, self._gain_i = gains.acceleration, gains.integral
         self._factor = np.empty((n, 6))
         self._has_acceleration_gain = bool(self._gain_km.any())
+        self._adaptation = (FeedforwardAdaptation(options.adaptation_time, segment.dt,
+                                                  self._gain_p, self._gain_i)
+                            if options.adaptation_time > 0.0 else None)
 
     # ---- what the controller is -----------------------------------------------------------
     @property
@@ -332,6 +345,12 @@ class SegmentController:
     @property
     def actuation_model(self) -> str:
         return self._segment.actuation_model
+
+    @property
+    def adaptation(self) -> FeedforwardAdaptation | None:
+        """The adaptive feedforward's learned scales (None: off). reset() keeps them: they are
+        the segment's own material, not the trajectory's."""
+        return self._adaptation
 
     def matrices(self, area_scale=1.0) -> LawMatrices:
         """The law's gain matrices at this segment's nodes for area_scale (scalar or (n,))."""
@@ -458,8 +477,7 @@ class SegmentController:
         fb_rate = ff_rate if feedback is feedforward else self._rate_at(feedback)
         offset = mats.acceleration * np.asarray(feedforward.strain_accel, dtype=float)
         if self.actuation_model == "active_stress":
-            offset = offset + mats.stiffness * (np.asarray(feedforward.strain, dtype=float)
-                                                - UNDEFORMED_STRAIN) + mats.damping * ff_rate
+            offset = offset + self._constitutive_feedforward(mats, feedforward, ff_rate)
         offset = (offset + mats.proportional * np.asarray(feedback.strain, dtype=float)
                   + mats.derivative * fb_rate + mats.integral * self._error_integral)
         return offset, mats.proportional.copy(), mats.derivative.copy()
@@ -493,12 +511,17 @@ class SegmentController:
         return self._error_integral.copy()
 
     def _integrate(self, strain: np.ndarray, reference) -> None:
-        """Add dt (xbar(t_i) - x(t_i)) once per sample time (rectangle rule, causal)."""
+        """Add dt (xbar(t_i) - x(t_i)) once per sample time (rectangle rule, causal), and
+        adapt the feedforward on the same sample."""
         if reference.t <= self._integrated_until + self._time_tolerance:
             return
-        self._error_integral += self._segment.dt * (np.asarray(reference.strain, dtype=float)
-                                                    - strain)
+        xbar = np.asarray(reference.strain, dtype=float)
+        error = xbar - strain
+        self._error_integral += self._segment.dt * error
         self._integrated_until = float(reference.t)
+        if self._adaptation is not None:
+            self._adaptation.update(error, xbar - UNDEFORMED_STRAIN
+                                    + self._segment.damping_time * self._rate_at(reference))
 
     def _rate_at(self, reference) -> np.ndarray:
         """Rate of a reference already in the history (the feedback set point at t_i)."""
@@ -592,9 +615,17 @@ class SegmentController:
         mats = self.matrices(area)
         ff = mats.acceleration * np.asarray(reference.strain_accel, dtype=float)
         if self.actuation_model == "active_stress":
-            ff = ff + mats.stiffness * (np.asarray(reference.strain, dtype=float)
-                                        - UNDEFORMED_STRAIN) + mats.damping * self._rate(reference)
+            ff = ff + self._constitutive_feedforward(mats, reference, self._rate(reference))
         return ff
+
+    def _constitutive_feedforward(self, mats, reference, rate) -> np.ndarray:
+        """K (xbar - x*) + B xbar_t at reference (n, 6), each scaled by the adaptive
+        feedforward's (1 + theta) when it is on."""
+        deformation = np.asarray(reference.strain, dtype=float) - UNDEFORMED_STRAIN
+        if self._adaptation is None:
+            return mats.stiffness * deformation + mats.damping * rate
+        return (mats.stiffness * deformation + mats.damping * rate) * (1.0
+                                                                        + self._adaptation.scale)
 
     def _actuate(self, desired, reference_next, area, integral_before, x) -> np.ndarray:
         """Lag inversion, saturation and conditional integration of the law's output (n, 6)."""

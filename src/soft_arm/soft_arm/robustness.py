@@ -1,8 +1,10 @@
 """`soft-arm robustness --out DIR`: the four scenarios on hydrogel, in-process, against realistic
 sensors, actuators and model mismatch (issue 9, DESIGN.md section 5b, docs/robustness.md).
 
-Every row uses the same default gains, estimator (EstimatorSettings()) and, where the case has
-an actuator lag, the lag-aware feedforward with the lag known to the controllers. Cases:
+Every row uses the same default gains, estimator (EstimatorSettings()), adaptive feedforward
+(LawOptions.adaptation_time = ADAPTATION_TIME: each controller learns its own section's modulus
+scale) and, where the case has an actuator lag, the lag-aware feedforward with the lag known to
+the controllers. Cases:
 
 - ``nominal``: the paper's start on the t_0 reference (``initial="reference"``, scored from
   t_0), ideal sensors and actuators;
@@ -21,7 +23,7 @@ an actuator lag, the lag-aware feedforward with the lag known to the controllers
   channels per segment.
 
 ``--baseline`` runs the controllers of main before issue 9 (no estimator, no lag-aware
-feedforward); rows that need an estimator (no rates, sparse) are skipped there.
+feedforward, no adaptation); rows that need an estimator (no rates, sparse) are skipped there.
 """
 from __future__ import annotations
 
@@ -67,6 +69,10 @@ CASES: dict[str, dict] = {
                     "drop": 0.05, "sensed": 2},
 }
 SEED = 9
+#: T_a (s) of every controller's adaptive feedforward (segment_controller.adaptation) outside
+#: --baseline: 8 s, measured against 5 s (faster on the mismatched rows, worse with noise:
+#: torsion noise_1pct tip 0.80 deg against 0.50) and 2 s (unstable on torsion E x1.3)
+ADAPTATION_TIME = 8.0
 
 
 def reference_ranges(scenario: str, duration: float | None = None) -> tuple[np.ndarray, ...]:
@@ -111,9 +117,9 @@ def case_settings(scenario: str, case: str, duration: float | None = None,
     if "lag" in c:
         settings = replace(settings, actuators=ActuatorSettings(lag=c["lag"]))
     if not baseline:
-        settings = replace(settings, estimator=EstimatorSettings())
-        if "lag" in c:
-            settings = replace(settings, law_options=LawOptions(actuator_lag=c["lag"]))
+        settings = replace(settings, estimator=EstimatorSettings(),
+                           law_options=LawOptions(actuator_lag=c.get("lag", 0.0),
+                                                  adaptation_time=ADAPTATION_TIME))
     return settings
 
 
@@ -181,7 +187,8 @@ def launch_args(settings: RunSettings) -> list[str]:
     lo = settings.law_options
     if lo is not None:
         ctl.update(actuator_lag=repr(lo.actuator_lag), lag_inversion=lo.lag_inversion,
-                   max_force=repr(lo.max_force), max_moment=repr(lo.max_moment))
+                   max_force=repr(lo.max_force), max_moment=repr(lo.max_moment),
+                   adaptation_time=repr(lo.adaptation_time))
     out = [settings.scenario, "--arm", settings.arm]
     if settings.duration is not None:
         out += ["--duration", repr(float(settings.duration))]
@@ -325,7 +332,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS domain of the --distributed run (default: the launcher's)")
     p.add_argument("--baseline", action="store_true",
-                   help="the controllers before issue 9: no estimator, no lag-aware feedforward")
+                   help="the controllers before issue 9: no estimator, no lag-aware "
+                        "feedforward, no adaptation")
     return p
 
 

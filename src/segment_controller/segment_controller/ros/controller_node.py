@@ -209,18 +209,22 @@ class SegmentControllerNode(Node):
         self.get_logger().info(f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}")
 
     def _declare_law_options(self) -> LawOptions | None:
-        """What the controller knows of its actuators (segment_controller.law.LawOptions):
-        ``actuator_lag`` s, ``lag_inversion``, ``max_force`` N, ``max_moment`` N m; all 0 (the
-        default): no options, the law as before."""
+        """What the controller knows of its actuators and whether it adapts its feedforward
+        (segment_controller.law.LawOptions): ``actuator_lag`` s, ``lag_inversion``,
+        ``max_force`` N, ``max_moment`` N m, ``adaptation_time`` s; all 0 (the default): no
+        options, the law as before."""
         values = {"actuator_lag": declare_typed(self, "actuator_lag", 0.0, "a number >= 0 (s)"),
                   "lag_inversion": declare_typed(self, "lag_inversion", "full"),
                   "max_force": declare_typed(self, "max_force", 0.0, "a number >= 0 (N)"),
-                  "max_moment": declare_typed(self, "max_moment", 0.0, "a number >= 0 (N m)")}
+                  "max_moment": declare_typed(self, "max_moment", 0.0, "a number >= 0 (N m)"),
+                  "adaptation_time": declare_typed(self, "adaptation_time", 0.0,
+                                                   "a number >= 0 (s)")}
         try:
             options = LawOptions(**values)
         except ValueError as exc:
-            raise ParameterError("actuator_lag/lag_inversion/max_force/max_moment",
-                                 str(exc)) from None
+            # LawOptions names the field at fault ("LawOptions.<name> must ..."): name that key
+            key = next((k for k in values if f"LawOptions.{k} " in str(exc)), "/".join(values))
+            raise ParameterError(key, str(exc)) from None
         return None if options == LawOptions(lag_inversion=options.lag_inversion) else options
 
     def _declare_estimator(self, segment) -> SegmentEstimator | None:
