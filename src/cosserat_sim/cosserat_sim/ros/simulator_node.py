@@ -22,21 +22,10 @@ Modes:
   older than ``staleness_s`` (sim time; 0 = one dt) counts as missing (zero actuation). Ticks that
   come late by more than half a period, or steps slower than dt, count as deadline misses.
 
-Commands (docs/hardware_driver.md section 7): a command is checked before anything uses it;
-wrong length, unknown/missing names, NaN/Inf, or a stamp that is not the current sample (future,
-off the sample grid, a second answer) is *rejected*: it is no answer (lockstep keeps waiting for a
-valid one until the timeout), counted per kind (``rejected_length``, ``rejected_names``,
-``rejected_nonfinite``, ``rejected_stamp``, total ``rejected_commands``). An answer to an earlier
-sample is *late* (``late_commands``), never applied; a failed segment's late answer to the previous
-sample shows its controller is alive, so it rejoins: the wait for the current sample includes it
-again. A valid command beyond the actuator limits, per node and component, is clamped to the
-limit and applied (``clamped_commands``). The limits are ``max_force`` (N, fx fy fz) and
-``max_moment`` (N m, mx my mz) when set (> 0), else the arm's: the stress that holds a surface
-bound ``max_actuator_strain`` eps (preset key, default 25) in the undeformed section: K_se0 eps
-and K_bt0 eps / r0 per node (the paper's shear scenario reaches |v - v*| = 4 with commands of
-~12 K_se0, so the bound sits above that);
-no paper scenario comes near them, so the plant stays equal to the in-process loop, and an
-effort of 1e6 is clamped instead of making the solver fail.
+Commands (docs/hardware_driver.md section 7) are checked, clamped and taken in by
+cosserat_sim.ros.command_intake (what is rejected, late or clamped, and how it is counted); the
+parameters of the plant's hardware models and faults are declared by
+cosserat_sim.ros.sim_parameters.
 
 Test-only fault: ``test_tip_force`` (N, global [fx, fy, fz]; default zero = off) is applied at
 the tip from ``test_tip_force_from_s`` (sim time) on, to make the solver fail mid-run.
@@ -88,25 +77,20 @@ from std_msgs.msg import Int64, String
 from visualization_msgs.msg import MarkerArray
 
 from arm_interface import command_auth, wire
-from arm_interface.cdr import CdrError
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
     advertise_driver,
     leased_qos,
     arm_from_parameters,
     declare_arm_parameters,
-    declare_numbers,
     declare_typed,
     exit_on_config_error,
     make_executor,
     spin_until,
 )
-from arm_interface.ros_wire import (WireError, pack_measurement, qos_profile, stamp_ns, time_msg,
-                                    unpack_command)
+from arm_interface.ros_wire import pack_measurement, qos_profile, time_msg
 from arm_interface.wire_bytes import SegmentReader, SegmentStateWriter
-from cosserat_sim.actuators import ActuatorModel, ActuatorSettings
 from cosserat_sim.errors import SolverError
-from cosserat_sim.sensors import SensorModel, SensorSettings
 from cosserat_sim.ros.startup import (
     RECORDER_ACK_SUFFIX,
     WaitList,
@@ -114,11 +98,12 @@ from cosserat_sim.ros.startup import (
     missing_subscribers,
     vanished,
 )
+from cosserat_sim.ros.command_intake import CommandIntake
+from cosserat_sim.ros.sim_parameters import SimulatorParameters
 from cosserat_sim.ros.sim_reporting import REJECTION_KINDS, SimulatorReporting
 from cosserat_sim.simulator import RodSimulator
 
 MODES = ("lockstep", "realtime")
-#: kinds of rejected commands, counted apart on /diagnostics as rejected_<kind>: REJECTION_KINDS
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 #: s after every subscriber matched that the recorder's acknowledgement publisher is waited for
@@ -130,7 +115,7 @@ RECORDER_READY_S = 5.0
 RECORDER_LAPSE_S = 5.0
 
 
-class SimulatorNode(SimulatorReporting, Node):
+class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node):
     """See the module docstring. ``done`` resolves to the process exit status."""
 
     def __init__(self) -> None:
@@ -310,81 +295,6 @@ class SimulatorNode(SimulatorReporting, Node):
             f"plant {arm.name} ({arm.actuation_model}), N = {arm.n_nodes}, "
             f"dt = {arm.dt} s, {self.n_steps} steps, {self.mode}; waiting for "
             f"{self.wait.describe()}")
-
-    def _declare_fault_parameters(self) -> None:
-        """Actuator limits (max_force N, max_moment N m; 0 = none) and the test-only tip load."""
-        self.max_force = declare_typed(self, "max_force", 0.0,
-                                       "a number >= 0 (N; 0 = from the arm)")
-        self.max_moment = declare_typed(self, "max_moment", 0.0,
-                                        "a number >= 0 (N m; 0 = from the arm)")
-        for name, value in (("max_force", self.max_force), ("max_moment", self.max_moment)):
-            if not (np.isfinite(value) and value >= 0.0):
-                raise ParameterError(name, f"expected a finite number >= 0 (0 = from the arm's "
-                                           f"max_actuator_strain), got {value}")
-        force = declare_numbers(self, "test_tip_force", [0.0, 0.0, 0.0], "3 numbers (N)")
-        self.test_tip_force_from_s = declare_typed(self, "test_tip_force_from_s", 0.0)
-        force = np.asarray(list(force), dtype=float)
-        if force.shape != (3,) or not np.isfinite(force).all():
-            raise ParameterError("test_tip_force", f"expected 3 finite numbers (N), got "
-                                                   f"{force.tolist()}")
-        self.test_tip_force = force if np.any(force != 0.0) else None
-        self.test_tip_force_applied = False
-
-    def _plant_arm(self, arm):
-        """The true arm: ``plant_youngs_scale`` on E, ``plant_damping_scale`` on the damping time
-        (resolved before E is scaled), as soft_arm.experiment's plant mismatch; 1, 1 (the
-        default): the described arm itself. Limits and description keep the described arm."""
-        import dataclasses
-
-        e = declare_typed(self, "plant_youngs_scale", 1.0, "a number > 0")
-        tau = declare_typed(self, "plant_damping_scale", 1.0, "a number > 0")
-        for name, value in (("plant_youngs_scale", e), ("plant_damping_scale", tau)):
-            if not (np.isfinite(value) and value > 0.0):
-                raise ParameterError(name, f"expected a finite number > 0, got {value}")
-        if e == 1.0 and tau == 1.0:
-            return arm
-        material = dataclasses.replace(arm.material,
-                                       youngs_modulus=arm.material.youngs_modulus * e)
-        return arm.replace(material=material, damping_time=arm.resolved_damping_time * tau)
-
-    def _declare_realism_parameters(self) -> None:
-        """The sensor and actuator models (issue 9; cosserat_sim.sensors / .actuators), all off
-        by default (then the states are the true strains and rates, as before). Per-component
-        lists are [vx vy vz ux uy uz] (1 and 1/m; rates per s)."""
-        six = "6 numbers >= 0 ([vx vy vz ux uy uz])"
-        sensed = declare_typed(self, "sensed_nodes_per_segment", 0,
-                               "an integer >= 0 (channels per segment; 0 = every node)")
-        lag = declare_typed(self, "actuator_lag", 0.0, "a number >= 0 (s)")
-        try:
-            sensors = SensorSettings(
-                noise_sigma=tuple(declare_numbers(self, "sensor_noise_sigma", [0.0] * 6, six)),
-                rate_noise_sigma=tuple(declare_numbers(self, "sensor_rate_noise_sigma",
-                                                       [0.0] * 6, six)),
-                bias=tuple(declare_numbers(self, "sensor_bias", [0.0] * 6, "6 numbers")),
-                quantization=tuple(declare_numbers(self, "sensor_quantization", [0.0] * 6, six)),
-                drop_probability=declare_typed(self, "sensor_drop_probability", 0.0,
-                                               "a number in [0, 1)"),
-                publish_rates=declare_typed(self, "publish_rates", True),
-                sensed_nodes_per_segment=sensed if sensed > 0 else None,
-                seed=declare_typed(self, "sensor_seed", 0, "an integer"))
-            actuators = ActuatorSettings(
-                lag=lag,
-                force_rate_limit=declare_typed(self, "actuator_force_rate_limit", 0.0,
-                                               "a number >= 0 (N/s; 0 = none)"),
-                moment_rate_limit=declare_typed(self, "actuator_moment_rate_limit", 0.0,
-                                                "a number >= 0 (N m/s; 0 = none)"))
-        except ValueError as exc:
-            raise ParameterError("sensor/actuator parameters", str(exc)) from None
-        if sensed < 0:
-            raise ParameterError("sensed_nodes_per_segment", f"expected an integer >= 0, got {sensed}")
-        # ONE model, measured once per sample: the same draws as in-process for the same seed
-        try:
-            self.sensors = None if sensors.ideal else SensorModel(
-                sensors, [self.arm.segment_nodes(k) for k in self.segments])
-        except ValueError as exc:
-            raise ParameterError("sensed_nodes_per_segment", str(exc)) from None
-        self.actuators = None if actuators.ideal else ActuatorModel(actuators, self.arm.dt,
-                                                                    self.arm.n_nodes + 1)
 
     # ---- start-up: wait until every expected subscriber is matched ------------------------
     def missing_subscribers(self) -> list[str]:
@@ -577,150 +487,6 @@ class SimulatorNode(SimulatorReporting, Node):
         if self.recorder is not None and self.record_ack_ns >= 0:
             lag = self.step_index - int(round(self.record_ack_ns / 1e9 / self.dt))
             self.record_lag_max = max(self.record_lag_max, lag)
-
-    def _check_command(self, k: int, msg: JointState) -> tuple[np.ndarray | None, str, str]:
-        """(actuation (n, 6), "", "") of a well-formed command, else (None, kind, reason)."""
-        n6 = 6 * len(self.node_tuples[k])
-        try:
-            if self.keys is not None and not command_auth.verify(
-                    self.keys[k], stamp_ns(msg), msg.name, bytes(msg.effort),
-                    msg.header.frame_id):
-                return None, "auth", "not tagged with segment k's key (not its matched controller)"
-            if len(msg.name) != n6 or len(msg.effort) != n6:
-                return None, "length", (f"{len(msg.name)} names and {len(msg.effort)} efforts, "
-                                        f"expected {n6} of each")
-            effort = np.asarray(msg.effort, dtype=np.float64)
-            bad = np.flatnonzero(~np.isfinite(effort))
-            if bad.size:
-                return None, "nonfinite", f"NaN or Inf in effort (flat index {bad[:5].tolist()})"
-            _, actuation = unpack_command(msg, self.node_tuples[k])
-        except (WireError, ValueError, TypeError) as exc:
-            return None, "names", str(exc)
-        return actuation, "", ""
-
-    def _on_grid(self, t_ns: int) -> bool:
-        i = int(round(t_ns / 1e9 / self.dt))
-        return i >= 0 and wire.seconds_to_nanoseconds(i * self.dt) == t_ns
-
-    def _check_command_bytes(self, k: int, data: bytes
-                             ) -> tuple[int, np.ndarray | None, str, str]:
-        """(stamp ns, actuation (n, 6) or None, kind, reason) of a command's bytes: the expected
-        layout is read from numpy views; any other message goes through _check_command."""
-        try:
-            fast = self.command_readers[k].read(data)
-        except CdrError:
-            fast = None
-        if fast is None:
-            from rclpy.serialization import deserialize_message
-
-            try:
-                msg = deserialize_message(data, JointState)
-            except Exception as exc:  # noqa: BLE001 - bytes no JointState: a rejected command
-                return -1, None, "names", f"not a JointState ({type(exc).__name__}: {exc})"
-            return (stamp_ns(msg), *self._check_command(k, msg))
-        view, actuation = fast
-        if self.keys is not None and not self.command_readers[k].tagged_by(self.keys[k], view):
-            return (view.stamp_ns, None, "auth",
-                    "not tagged with segment k's key (not its matched controller)")
-        bad = np.flatnonzero(~np.isfinite(actuation.reshape(-1)))
-        if bad.size:
-            return (view.stamp_ns, None, "nonfinite",
-                    f"NaN or Inf in effort (flat index {bad[:5].tolist()})")
-        return view.stamp_ns, actuation, "", ""
-
-    def _on_command_bytes(self, k: int, data: bytes) -> None:
-        if self.done.done() or self.finishing:
-            return  # the run is over: the answer to the last sample is nobody's concern
-        t_ns, actuation, kind, why = self._check_command_bytes(k, data)
-        if actuation is None:
-            self._reject(k, kind, f"{why} (stamp {t_ns / 1e9:.9f} s)")
-            return
-        if self.mode == "realtime":
-            if t_ns > self.t_ns or not self._on_grid(t_ns):
-                self._reject(k, "stamp", f"stamp {t_ns / 1e9:.9f} s is ahead of the state "
-                                         f"{self.t_ns / 1e9:.9f} s or off the sample grid")
-                return
-            self.latest[k] = (t_ns, self._clamp(k, actuation))
-            return
-        if self.started and t_ns < self.t_ns and self._on_grid(t_ns):
-            # an answer to a sample already stepped over (it timed out): never applied
-            self.late[k] += 1
-            if k in self.failed and t_ns == self.prev_t_ns:
-                self._rejoin(k, "answered the previous sample late")
-                if self.waiting and not self.answered[k]:
-                    self.pending.add(k)
-            return
-        if self.started and self.to_publish and t_ns == self.t_ns:
-            # the sample is stepped over and the next one waits for the recorder: a second
-            # answer to the current sample
-            self._reject(k, "stamp", f"a second answer to t = {t_ns / 1e9:.9f} s")
-            return
-        if not self.waiting or t_ns != self.t_ns:
-            self._reject(k, "stamp", f"stamp {t_ns / 1e9:.9f} s while waiting for "
-                                     f"{self.t_ns / 1e9:.9f} s" if self.waiting else
-                         f"stamp {t_ns / 1e9:.9f} s outside a wait")
-            return
-        if self.answered[k]:
-            self._reject(k, "stamp", f"a second answer to t = {t_ns / 1e9:.9f} s")
-            return
-        self.offset[self.rows[k]] = self._clamp(k, actuation)
-        self.answered[k] = True
-        if k in self.failed:
-            self._rejoin(k, "answers in time again")
-        self.pending.discard(k)
-        if not self.pending:
-            self._advance()
-            self._pump()
-
-    def _actuator_limits(self) -> np.ndarray:
-        """(N+1, 6) per-node, per-component limits (N: fx fy fz; N m: mx my mz). ``max_force``
-        / ``max_moment`` when set (> 0); else from the arm: the stress that holds the strain
-        bound ``arm.max_actuator_strain`` eps in the undeformed section, K_se0 eps and
-        K_bt0 eps / r0 (surface strain eps)."""
-        from arm_interface.description import section_properties
-
-        arm = self.arm
-        s = arm.arc_length(np.arange(arm.n_nodes + 1))
-        r = np.asarray(arm.radius(s), dtype=float)
-        props = section_properties(arm.material, r, arm.resolved_damping_time, 1.0)
-        eps = float(arm.max_actuator_strain)
-        limits = np.empty((arm.n_nodes + 1, 6))
-        limits[:, :3] = props.shear_extension_stiffness * eps
-        limits[:, 3:] = props.bending_torsion_stiffness * (eps / r)[:, None]
-        if self.max_force > 0.0:
-            limits[:, :3] = self.max_force
-        if self.max_moment > 0.0:
-            limits[:, 3:] = self.max_moment
-        return limits
-
-    def _clamp(self, k: int, actuation: np.ndarray) -> np.ndarray:
-        """The command limited per node and component to the actuator limits."""
-        lim = self.limits[self.rows[k]]
-        if np.all(np.abs(actuation) <= lim):
-            return actuation
-        limited = np.clip(actuation, -lim, lim)
-        self.clamped[k] += 1
-        self.get_logger().warning(
-            f"segment {k}: command clamped to the actuator limits ({self.limit_source}; largest "
-            f"|value| {np.abs(actuation).max():.3g})", throttle_duration_sec=1.0)
-        return limited
-
-    def _rejoin(self, k: int, why: str) -> None:
-        self.failed.discard(k)
-        self.rejoins[k] += 1
-        self.get_logger().info(f"segment {k} {why} at t = {self.t_ns / 1e9:.6f} s: rejoins")
-        self._publish_diagnostics(*self._status())
-
-    def _reject(self, k: int, kind: str, why: str) -> None:
-        self.rejections[k][kind] += 1
-        self.last_rejection[k] = f"{kind}: {why}"
-        self.get_logger().warning(f"segment {k}: rejected command ({kind}): {why}",
-                                  throttle_duration_sec=1.0)
-
-    def _rejected(self, k: int | None = None, kind: str | None = None) -> int:
-        segs = self.segments if k is None else [k]
-        kinds = REJECTION_KINDS if kind is None else (kind,)
-        return sum(self.rejections[j][c] for j in segs for c in kinds)
 
     def _watchdog(self) -> None:
         if self.done.done():
