@@ -114,7 +114,7 @@ class LaunchResult:
     logs: Path
 
 
-def _source_path() -> str:
+def child_pythonpath() -> str:
     """PYTHONPATH entries that make the children import the same packages as this process."""
     paths: list[str] = []
     for name in PACKAGES:
@@ -140,7 +140,8 @@ def _arg(value) -> str:
     return "'" + str(value).replace("'", "") + "'"
 
 
-def _ros_args(node: str, namespace: str, params: dict) -> list[str]:
+def ros_args(node: str, namespace: str, params: dict) -> list[str]:
+    """The --ros-args of a node: its name, namespace and parameters (one -p per key)."""
     out = ["--ros-args", "-r", f"__node:={node}", "-r", f"__ns:={namespace}"]
     for key, value in params.items():
         out += ["-p", f"{key}:={_arg(value)}"]
@@ -165,10 +166,10 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None,
     gains = {"gains": s.gains_preset or DEFAULT_GAINS, **{g: float(v) for g, v in s.gains.items()}}
     cmds: list[tuple[str, list[str]]] = []
     if bag_dir is not None:
-        cmds.append(("recorder", [py, "-m", RECORDER_MODULE] + _ros_args(
+        cmds.append(("recorder", [py, "-m", RECORDER_MODULE] + ros_args(
             "recorder", ns, {"output": str(bag_dir), "namespace": s.namespace,
                              "arm.n_segments": int(n_segments), "use_sim_time": True})))
-    cmds.append(("reference", [py, "-m", REFERENCE_MODULE] + _ros_args(
+    cmds.append(("reference", [py, "-m", REFERENCE_MODULE] + ros_args(
         "reference", ns, {**ex, **arm_params, "scenario": s.scenario,
                           "amplitude_scale": float(s.amplitude_scale),
                           **({} if s.ramp_time is None else {"ramp_time": float(s.ramp_time)}),
@@ -177,7 +178,7 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None,
                           "use_sim_time": True})))
     for k in range(1, n_segments + 1):
         name = f"segment_controller_{k}"
-        cmds.append((name, [py, "-m", CONTROLLER_MODULE] + _ros_args(
+        cmds.append((name, [py, "-m", CONTROLLER_MODULE] + ros_args(
             # no sim time: a controller keys everything on its state stamps, and a /clock
             # subscription would wake eight more processes every step for nothing
             name, ns, {**ex, **arm_params, "segment": k, **gains, "use_sim_time": False,
@@ -193,7 +194,7 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None,
                   **({"progress_period_s": 0.05} if s.kill_segment else {}),
                   **s.simulator_params}
     driver = [py, "-m", SIMULATOR_MODULE] if s.driver is None else shlex.split(s.driver)
-    cmds.append(("simulator", driver + _ros_args("simulator", ns, sim_params)))
+    cmds.append(("simulator", driver + ros_args("simulator", ns, sim_params)))
     return cmds
 
 
@@ -248,7 +249,7 @@ class Launch:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         if self.s.domain_id is not None:
             env["ROS_DOMAIN_ID"] = str(int(self.s.domain_id))
-        env["PYTHONPATH"] = _source_path()
+        env["PYTHONPATH"] = child_pythonpath()
         env["PYTHONUNBUFFERED"] = "1"
         from arm_interface.ros_params import PARENT_PID_ENV
 

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..launcher import _ros_args, _source_path
+from ..launcher import child_pythonpath, ros_args
 from .ros.lifecycle import parse_result
 
 DRIVER_MODULE = "soft_arm.floor.ros.driver_node"
@@ -72,18 +72,18 @@ def floor_commands(s: FloorSettings, n_segments: int) -> list[tuple[str, list[st
     arm = {"arm": s.arm, "n_nodes": int(s.n_nodes), "dt": float(s.dt), "namespace": s.namespace}
     cmds = []
     if s.record:
-        cmds.append(("recorder", [py, "-m", RECORDER_MODULE] + _ros_args(
+        cmds.append(("recorder", [py, "-m", RECORDER_MODULE] + ros_args(
             "recorder", ns, {"namespace": s.namespace, "arm.n_segments": int(n_segments),
                              "executor": s.executor, "use_sim_time": True})))
     for k in range(1, n_segments + 1):
         name = f"segment_controller_{k}"
-        cmds.append((name, [py, "-m", CONTROLLER_MODULE] + _ros_args(
+        cmds.append((name, [py, "-m", CONTROLLER_MODULE] + ros_args(
             name, ns, {"executor": s.executor, **arm, "segment": k, "tagged": s.tagged,
                        "command_readers": 2 if s.record else 1, "use_sim_time": False})))
     wait = [f"segment_controller_{k}" for k in range(1, n_segments + 1)]
     if s.record:
         wait.append("recorder")
-    cmds.append(("simulator", [py, "-m", DRIVER_MODULE] + _ros_args(
+    cmds.append(("simulator", [py, "-m", DRIVER_MODULE] + ros_args(
         "simulator", ns, {"executor": s.executor, **arm, "n_steps": int(s.steps),
                           "tagged": s.tagged, "command_timeout_s": float(s.command_timeout_s),
                           "startup_timeout_s": float(s.startup_timeout_s),
@@ -95,7 +95,7 @@ def _env(s: FloorSettings) -> dict[str, str]:
     from arm_interface.ros_params import PARENT_PID_ENV
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONPATH=_source_path(), PYTHONUNBUFFERED="1")
+               PYTHONPATH=child_pythonpath(), PYTHONUNBUFFERED="1")
     env[PARENT_PID_ENV] = str(os.getpid())
     if s.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(int(s.domain_id))
