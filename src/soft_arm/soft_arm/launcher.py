@@ -388,6 +388,12 @@ class Launch:
         n_steps = int(round(resolved["duration"] / arm.dt))
         if s.kill_segment and not 1 <= s.kill_segment <= arm.n_segments:
             raise ValueError(f"--kill-segment must be in 1..{arm.n_segments}, got {s.kill_segment}")
+        from .domain_lock import DomainLock
+
+        # before anything is made or started: a second run on this domain and namespace would
+        # share every topic (soft_arm.domain_lock)
+        domain = s.domain_id if s.domain_id is not None else os.environ.get("ROS_DOMAIN_ID")
+        lock = DomainLock(int(domain or 0), s.namespace)
         out = Path(s.out)
         out.mkdir(parents=True, exist_ok=True)
         logs = out / "logs"
@@ -397,6 +403,7 @@ class Launch:
             raise FileExistsError(f"{bag} exists: choose another --out or remove it")
         env = self._env()
         from arm_interface import command_auth
+
 
         run_key = command_auth.new_run_key() if s.authenticate and s.driver is None else None
         t0 = time.monotonic()
@@ -453,6 +460,7 @@ class Launch:
                 [c for c in self.children if c.name not in ("simulator", "recorder")] + \
                 [c for c in self.children if c.name == "recorder"]
             self.stop([c for c in order if c is not None])
+            lock.release()
             signal.signal(signal.SIGINT, previous)
             signal.signal(signal.SIGTERM, previous_term)
         wall = time.monotonic() - t0
@@ -668,11 +676,13 @@ def _sim_params(items: list[str], flag: str = "--sim-param") -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .domain_lock import DomainBusy
+
     args = build_parser().parse_args(argv)
     settings = settings_from_args(args)
     try:
         result = Launch(settings).run()
-    except (ValueError, FileExistsError) as exc:
+    except (ValueError, FileExistsError, DomainBusy) as exc:
         from arm_interface.ros_params import EXIT_CONFIG, one_line
 
         print(f"soft-arm launch: error: {one_line(exc)}", file=sys.stderr)
