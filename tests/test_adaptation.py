@@ -49,6 +49,31 @@ def test_on_its_own_error_model_the_scale_converges_to_the_true_one():
     assert theta[:, 5].max() <= 0.303  # no overshoot beyond 1 % on the way
 
 
+def test_a_fast_reference_shortens_the_adaptation_time():
+    from segment_controller.adaptation import REFERENCE_RADIANS
+
+    t = np.arange(300) * DT  # 30 s
+    demand = np.zeros((len(t), 10, 6))
+    demand[:, :, 0] = 4.0 * np.sin(2.0 * t)[:, None]  # 2 rad/s
+    adapt_history = _error_model_loop(0.3, demand)
+    assert abs(adapt_history[-1, 0] - 0.3) < 0.01
+    # the same loop, its adaptation time read back: omega from the demand's own differences
+    adapt = FeedforwardAdaptation(8.0, DT, np.full(6, P), np.full(6, I))
+    times = []
+    for w in demand:
+        adapt.update(np.zeros_like(w), w)
+        times.append(adapt.adaptation_times[0])
+    omega = 2.0 * math.sin(2.0 * DT / 2.0) / DT  # what a backward difference sees of 2 rad/s
+    expected = 8.0 / (1.0 + omega * 8.0 / REFERENCE_RADIANS)
+    # its 1 s memory is a third of the period: the estimate swings with the phase, about right
+    # on average
+    assert np.mean(times[-100:]) == pytest.approx(expected, rel=0.1)
+    slow = FeedforwardAdaptation(8.0, DT, np.full(6, P), np.full(6, I))
+    for w in _slow_demand():
+        slow.update(np.zeros_like(w), w)
+    assert slow.adaptation_times[5] > 7.5  # 0.05 rad/s: barely shortened
+
+
 def test_with_noisy_errors_the_scale_still_converges():
     # noise of sigma 1 (1/m) on uz, whose demand peaks at 60 1/m: 3 % of its range as in the
     # robustness table's noise_3pct, unfiltered here (the estimator filters it in the arm)

@@ -16,7 +16,9 @@ the step, which on a slow reference runs away) and takes a normalized least-mean
 
     theta[c] += (dt / T_a) sum_n eps[n,c] phi[n,c] / (<sum_n phi[n,c]^2> + k <sum_n eps[n,c]^2>)
 
-with <.> fading means over T_a. Where phi explains the error this removes the share dt/T_a of
+with <.> fading means over T_a. A fast reference shortens T_a (REFERENCE_RADIANS): measured on
+the shear scenario (22 rad/s, E x1.3), T_a = 8 s left vx at 9.1 % and 0.5 s at 0.56 %, while on
+the slow ones (0.05 rad/s) 2 s ran away. Where phi explains the error this removes the share dt/T_a of
 the scale error per sample; where it does not (the arm at rest, gravity's sag before the integral
 removes it, sensor noise) the k <eps^2> term keeps the step small. Means, not instantaneous sums,
 normalize the step: phi crosses zero with the reference, and a step normalized by its own size
@@ -36,6 +38,12 @@ import numpy as np
 ERROR_WEIGHT = 1.0
 #: theta is kept in [lo, hi]: the segment may be 4x softer to 4x stiffer than its model
 THETA_BOUNDS = (-0.75, 3.0)
+#: a fast reference brings the information of many cycles per second: the adaptation time is
+#: shortened to T_a / (1 + omega T_a / REFERENCE_RADIANS), omega (rad/s) the demand's own
+#: frequency, so that it spans at least about this many radians of the reference (1.6 periods)
+REFERENCE_RADIANS = 10.0
+#: memory (s) of the running estimate of omega^2 = <sum_n w_t^2> / <sum_n w^2>
+OMEGA_MEMORY_S = 1.0
 
 
 class FeedforwardAdaptation:
@@ -55,13 +63,16 @@ class FeedforwardAdaptation:
         if p.shape != (6,) or i.shape != (6,):
             raise ValueError(f"proportional and integral must be (6,), got {p.shape}, {i.shape}")
         self._dt, self._integral_gain = dt, i
-        self._step = dt / adaptation_time
-        self._memory = math.exp(-dt / adaptation_time)
+        self._adaptation_time = float(adaptation_time)
+        self._omega_memory = math.exp(-dt / OMEGA_MEMORY_S)
         self._loop = 1.0 + p + i * dt
         self.scale = np.zeros(6)  #: theta (6,), dimensionless: the modulus is (1 + theta) E
         self._filter_integrals: np.ndarray | None = None  # J of phi and psi (2, n, 6)
         self._powers = np.zeros((2, 6))  # fading means of sum_n phi^2 and sum_n eps^2
-        self._weight = 0.0  # 1 - memory^updates: the fading means' normalization
+        self._weight = np.zeros(6)  # the fading means' normalization (1 - product of memories)
+        self._previous_demand: np.ndarray | None = None
+        self._omega_powers = np.zeros((2, 6))  # fading means of sum_n w_t^2 and sum_n w^2
+        self.adaptation_times = np.full(6, self._adaptation_time)  #: T_eff (6,), s, as used
         self.updates = 0  #: samples adapted on
 
     def reset(self) -> None:
@@ -69,8 +80,26 @@ class FeedforwardAdaptation:
         self.scale[:] = 0.0
         self._filter_integrals = None
         self._powers[:] = 0.0
-        self._weight = 0.0
+        self._weight[:] = 0.0
+        self._previous_demand = None
+        self._omega_powers[:] = 0.0
+        self.adaptation_times[:] = self._adaptation_time
         self.updates = 0
+
+    def _shortened_times(self, demand: np.ndarray) -> np.ndarray:
+        """(6,) T_eff = T_a / (1 + omega T_a / REFERENCE_RADIANS) per component, omega from the
+        demand's own running frequency (0 before two samples or without demand)."""
+        if self._previous_demand is not None:
+            mu = self._omega_memory
+            rate = (demand - self._previous_demand) / self._dt
+            self._omega_powers *= mu
+            self._omega_powers[0] += (1.0 - mu) * np.einsum("ij,ij->j", rate, rate)
+            self._omega_powers[1] += (1.0 - mu) * np.einsum("ij,ij->j", demand, demand)
+        self._previous_demand = demand.copy()
+        rate_power, power = self._omega_powers
+        omega = np.sqrt(np.divide(rate_power, power, out=np.zeros(6), where=power > 0.0))
+        ta = self._adaptation_time
+        return ta / (1.0 + omega * ta / REFERENCE_RADIANS)
 
     def update(self, error: np.ndarray, demand: np.ndarray) -> None:
         """One sample. error: (n, 6) xbar - x at t_i; demand: (n, 6) w = xbar - x* + tau xbar_t
@@ -84,7 +113,8 @@ class FeedforwardAdaptation:
         self._filter_integrals[0] += self._dt * phi
         self._filter_integrals[1] += self._dt * psi
         error = error + psi - theta * phi
-        lam = self._memory
+        times = self.adaptation_times = self._shortened_times(demand)
+        lam = np.exp(-self._dt / times)
         self._weight = lam * self._weight + (1.0 - lam)
         powers = self._powers
         powers *= lam
@@ -94,5 +124,5 @@ class FeedforwardAdaptation:
         step = np.divide(np.einsum("ij,ij->j", error, phi), denominator, out=np.zeros(6),
                          where=denominator > 0.0)
         lo, hi = THETA_BOUNDS
-        np.clip(self.scale + self._step * step, lo, hi, out=self.scale)
+        np.clip(self.scale + (self._dt / times) * step, lo, hi, out=self.scale)
         self.updates += 1

@@ -70,8 +70,9 @@ CASES: dict[str, dict] = {
 }
 SEED = 9
 #: T_a (s) of every controller's adaptive feedforward (segment_controller.adaptation) outside
-#: --baseline: 8 s, measured against 5 s (faster on the mismatched rows, worse with noise:
-#: torsion noise_1pct tip 0.80 deg against 0.50) and 2 s (unstable on torsion E x1.3)
+#: --baseline: 8 s (shortened by the adaptation itself on a fast reference), measured against
+#: 5 s (faster on the mismatched rows, worse with noise: torsion noise_1pct tip 0.80 deg
+#: against 0.50) and 2 s (unstable on torsion E x1.3)
 ADAPTATION_TIME = 8.0
 
 
