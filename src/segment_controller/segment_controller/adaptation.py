@@ -24,9 +24,8 @@ removes it, sensor noise) the k <eps^2> term keeps the step small. Means, not in
 normalize the step: phi crosses zero with the reference, and a step normalized by its own size
 there jumps. theta is kept within THETA_BOUNDS; the law feeds forward (1 + theta) K w.
 
-One scale per component for K and B together: through the PI loop at the slow references'
-frequencies (omega << i / (1 + p)) H[xbar - x*] and H[tau xbar_t] are both proportional to the
-rate, so separate stiffness and damping scales cannot be told apart from the error.
+One scale per component for K and B together (E enters both): a separate damping scale was
+measured and not kept (shear tau x2 6.3 % against 4.9 %, shear E x1.3 1.7 % against 1.0 %).
 """
 from __future__ import annotations
 
