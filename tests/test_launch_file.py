@@ -46,6 +46,18 @@ def test_short_run_returns_0_with_a_complete_bag(tmp_path, ament_prefix, ros_dom
     assert service.run() == 0
     assert report_main([str(tmp_path / "bag"), "--out", str(tmp_path / "r"), "--no-figures"]) == 0
     assert read_series(tmp_path / "bag").description["n_steps"] == 5
+    # run keys as with soft-arm launch: every state and command is tagged (the simulator takes
+    # only tagged commands, so a finished run means every controller had its own key)
+    from rosbags.highlevel import AnyReader
+
+    frames = {}
+    with AnyReader([tmp_path / "bag"]) as reader:
+        wanted = [c for c in reader.connections
+                  if c.topic in ("/arm/segment_1/state", "/arm/segment_8/command")]
+        for conn, _t, raw in reader.messages(connections=wanted):
+            frames.setdefault(conn.topic, reader.deserialize(raw, conn.msgtype).header.frame_id)
+    assert len(frames) == 2, frames
+    assert all(f.startswith("hmac-sha256:") for f in frames.values()), frames
 
 
 def test_params_file_reaches_the_nodes(tmp_path, ament_prefix, ros_domain_id):

@@ -12,6 +12,12 @@ but the simulator on sim time. Every node loads ``params_file`` (default: the in
 for the eight controllers and the recorder before step 0. Set ROS_AUTOMATIC_DISCOVERY_RANGE=
 LOCALHOST and a ROS_DOMAIN_ID in the environment (DESIGN.md 7).
 
+Authentication (arm_interface.command_auth), as `soft-arm launch` does: with the simulator as
+the driver, a fresh run key is drawn when the launch description is built; the simulator, the
+reference node and the recorder get it in their environment, each controller only its own
+segment's key. Every state, command and reference window is then tagged, and a process on the
+domain without the keys cannot steer a segment. Another driver (hardware) runs without keys.
+
 Exit status: when the driver exits the others are stopped (SIGINT, then SIGTERM). A node that
 exits with an error (a non-zero status not caused by that stop) shuts the launch down with a
 reason naming it, and `ros2 launch` then returns 1 (launch only returns non-zero for an error
@@ -92,26 +98,46 @@ def _resolved(context) -> dict:
             "tip_radius": scenario_tip_radius(p)}
 
 
+def _keys(context) -> dict[str, dict[str, str]]:
+    """The environment additions of each node (by name) that carry the run's keys; empty for a
+    driver other than the simulator (which does not speak the tags)."""
+    from arm_interface import command_auth
+
+    driver = (LaunchConfiguration("driver_package").perform(context),
+              LaunchConfiguration("driver").perform(context))
+    if driver != ("cosserat_sim", "simulator"):
+        return {}
+    run_key = command_auth.new_run_key()
+    keys = {name: {command_auth.RUN_KEY_ENV: run_key}
+            for name in ("simulator", "reference", "recorder")}
+    for k in range(1, N_SEGMENTS + 1):
+        keys[f"segment_controller_{k}"] = {
+            command_auth.SEGMENT_KEY_ENV: command_auth.segment_key(run_key, k).hex()}
+    return keys
+
+
 def _nodes(context):
     resolved = _resolved(context)
+    keys = _keys(context)
     params = LaunchConfiguration("params_file")
     scenario, arm = LaunchConfiguration("scenario"), LaunchConfiguration("arm")
     gains = LaunchConfiguration("gains")
     shared = {"arm": arm, "namespace": "/" + NAMESPACE, "tip_radius": resolved["tip_radius"]}
 
     recorder = Node(package="cosserat_sim", executable="recorder", name="recorder",
-                    namespace=NAMESPACE, output="screen",
+                    namespace=NAMESPACE, output="screen", additional_env=keys.get("recorder"),
                     parameters=[params, {"output": LaunchConfiguration("output"),
                                          "namespace": "/" + NAMESPACE,
                                          "arm.n_segments": N_SEGMENTS, "use_sim_time": True}])
     reference = Node(package="reference_gen", executable="reference", name="reference",
-                     namespace=NAMESPACE, output="screen",
+                     namespace=NAMESPACE, output="screen", additional_env=keys.get("reference"),
                      parameters=[params, {**shared, "scenario": scenario,
                                           "duration": resolved["duration"], "horizon_s": 0.0,
                                           "use_sim_time": True}])
     controllers = [
         Node(package="segment_controller", executable="segment_controller",
              name=f"segment_controller_{k}", namespace=NAMESPACE, output="screen",
+             additional_env=keys.get(f"segment_controller_{k}"),
              parameters=[params, {**shared, "segment": k, "gains": gains,
                                   "use_sim_time": False}])  # keyed on state stamps
         for k in range(1, N_SEGMENTS + 1)
@@ -119,7 +145,7 @@ def _nodes(context):
     wait = [f"segment_controller_{k}" for k in range(1, N_SEGMENTS + 1)] + ["recorder"]
     driver = Node(package=LaunchConfiguration("driver_package"),
                   executable=LaunchConfiguration("driver"), name="simulator",
-                  namespace=NAMESPACE, output="screen",
+                  namespace=NAMESPACE, output="screen", additional_env=keys.get("simulator"),
                   parameters=[params, {**shared, "mode": LaunchConfiguration("mode"),
                                        "timing": "sampled", "duration": resolved["duration"],
                                        "wait_for_subscribers": wait}])

@@ -404,7 +404,6 @@ class Launch:
         env = self._env()
         from arm_interface import command_auth
 
-
         run_key = command_auth.new_run_key() if s.authenticate and s.driver is None else None
         t0 = time.monotonic()
         sim = None
