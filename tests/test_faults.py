@@ -528,7 +528,9 @@ def rogue_main(argv: list[str]) -> int:
     efforts of 1e6 (N, N m); kind ``future_state``: a
     well-formed *state* on segment k's state topic stamped 50 s ahead (to lock its controller
     out); kind ``reference``: every third sample, a well-formed reference of the straight arm for
-    the next 5 s on segment k's reference topic (newer than the run's).
+    the next 5 s on segment k's reference topic (newer than the run's); ``0:documents`` (no
+    segment): a latched ``/arm/scenario`` (torsion) and ``/arm/description`` of its own, and on
+    every tenth state of segment 1 an ERROR ``/diagnostics`` in the simulator's name.
     ``--rogue '2:length,3:names'``."""
     import rclpy
     from rclpy.node import Node
@@ -543,8 +545,29 @@ def rogue_main(argv: list[str]) -> int:
     p.add_argument("--rogue", required=True)
     args, ros_args = p.parse_known_args(argv)
     plan = {int(k): kind for k, kind in (item.split(":") for item in args.rogue.split(","))}
+    documents = plan.pop(0, None) == "documents"
     rclpy.init(args=ros_args)
     node = Node("rogue")
+    diagnostics_pub = None
+    if documents:
+        import json
+
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        fake_scenario = {"scenario": "torsion", "amplitude_scale": 1.0, "ramp_time": 2.0,
+                         "duration": 2.0, "dt": 0.1, "n_steps": 20, "arm": "hydrogel",
+                         "arm_name": "hydrogel", "actuation": "active_stress", "n_nodes": 16,
+                         "tip_radius": 0.0, "namespace": "/arm"}
+        for topic, document in (("/arm/scenario", fake_scenario),
+                                ("/arm/description", {"arm": "hydrogel", "n_steps": 20})):
+            node.create_publisher(String, topic, latched).publish(
+                String(data=json.dumps(document)))
+        diagnostics_pub = node.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
+                                                qos_profile("diagnostics"))
     dt_ns = 100_000_000
     pubs = {k: node.create_publisher(JointState, wire.command_topic(k), qos_profile("command"))
             for k in plan}
@@ -557,6 +580,15 @@ def rogue_main(argv: list[str]) -> int:
 
     def on_state(k: int, state: JointState) -> None:
         if state.header.frame_id == "rogue":
+            return
+        if diagnostics_pub is not None and k == 1 and stamp_ns(state) % (10 * dt_ns) == 0:
+            fake = DiagnosticArray()
+            fake.header.stamp = state.header.stamp
+            fake.status = [DiagnosticStatus(level=DiagnosticStatus.ERROR,
+                                            name="soft_arm/simulator", hardware_id="cosserat_sim",
+                                            message="rogue: the solver failed")]
+            diagnostics_pub.publish(fake)
+        if k not in plan:
             return
         nodes = sorted({int(n.split("/")[0]) for n in state.name})
         msg = JointState()
@@ -599,7 +631,7 @@ def rogue_main(argv: list[str]) -> int:
 
     for k in range(1, 9):  # every state topic: the simulator's start-up handshake waits for it
         node.create_subscription(JointState, wire.state_topic(k),
-                                 (lambda m, k=k: on_state(k, m) if k in plan else None),
+                                 (lambda m, k=k: on_state(k, m)),
                                  qos_profile("state"))
     try:
         rclpy.spin(node)

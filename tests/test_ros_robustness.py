@@ -350,7 +350,8 @@ def test_rogue_publisher_changes_no_strain(tmp_path, ros_domain_id):
     from soft_arm.experiment import ClosedLoop, RunSettings
 
     rogue = subprocess.Popen([PYTHON, str(REPO / "tests" / "test_faults.py"), "--rogue",
-                              "2:good,3:future_state,4:reference"], env=_env(ros_domain_id),
+                              "0:documents,2:good,3:future_state,4:reference"],
+                             env=_env(ros_domain_id),
                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                              start_new_session=True)
     try:
@@ -393,6 +394,27 @@ def test_rogue_publisher_changes_no_strain(tmp_path, ros_domain_id):
     # the rogue's references reached segment 4's controller, which refused them
     log4 = (tmp_path / "run" / "logs" / "segment_controller_4.log").read_text()
     assert "rejected reference: not tagged with this segment's key" in log4, log4[-2000:]
+    # the rogue's latched scenario and description and its ERROR in the simulator's name did not
+    # reach the bag (only the run's signed documents are recorded): the report is the run's own
+    import json
+
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "run" / "bag"]) as reader:
+        wanted = [c for c in reader.connections
+                  if c.topic in ("/arm/scenario", "/arm/description", "/diagnostics")]
+        documents, messages = [], []
+        for conn, _t, raw in reader.messages(connections=wanted):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/diagnostics":
+                messages += [st.message for st in msg.status]
+            else:
+                documents.append((conn.topic, json.loads(msg.data)))
+    assert sorted(t for t, _ in documents) == ["/arm/description", "/arm/scenario"], documents
+    assert dict(documents)["/arm/scenario"]["scenario"] == "bending"
+    assert not any(m.startswith("rogue") for m in messages)
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["settings"]["scenario"] == "bending" and metrics["stopped_with_error"] is None
 
 
 def test_required_node_exiting_during_startup_stops_the_simulator_at_once(tmp_path,

@@ -77,3 +77,57 @@ def reference_tag(key: bytes, times_ns, names: Sequence[str], strain, rate=None,
                      np.ascontiguousarray(values, dtype="<f8").tobytes())
         parts.append(b"|")
     return tag(key, int(np.asarray(times_ns).reshape(-1)[0]), names, b"".join(parts))
+
+
+# ---- the run's documents: <ns>/scenario, <ns>/description, the driver's /diagnostics ----------
+# Latched descriptions and diagnostics decide how a bag is scored (soft_arm.report), so a
+# stranger's (another run's, a rogue's) must not reach the bag: the run key signs them, under a
+# key of their own (a segment key signs nothing here), and the recorder records only those that
+# verify.
+AUTH_FIELD = "auth"  #: the JSON documents' tag field
+
+
+def document_key(run_key: str) -> bytes:
+    """The key of the run's documents, derived from the run key (hex)."""
+    return hmac.new(bytes.fromhex(run_key), b"soft-arm documents", hashlib.sha256).digest()
+
+
+def _canonical(document: dict) -> bytes:
+    import json
+
+    body = {k: v for k, v in document.items() if k != AUTH_FIELD}
+    return json.dumps(body, sort_keys=True, separators=(",", ":")).encode()
+
+
+def sign_json(key: bytes, topic: str, document: dict) -> str:
+    """The JSON text of ``document`` with its tag (over the topic and the canonical JSON) in
+    AUTH_FIELD."""
+    import json
+
+    signed = dict(document)
+    signed[AUTH_FIELD] = tag_bytes(key, 0, topic.encode(), _canonical(document))
+    return json.dumps(signed)
+
+
+def verify_json(key: bytes, topic: str, text: str) -> bool:
+    """Whether ``text`` is a JSON object signed for ``topic`` under ``key``."""
+    import json
+
+    try:
+        document = json.loads(text)
+    except ValueError:
+        return False
+    if not isinstance(document, dict) or not isinstance(document.get(AUTH_FIELD), str):
+        return False
+    return hmac.compare_digest(tag_bytes(key, 0, topic.encode(), _canonical(document)),
+                               document[AUTH_FIELD])
+
+
+def diagnostics_tag(key: bytes, stamp_ns: int, statuses) -> str:
+    """The tag of a diagnostics message: over its stamp (int64 ns) and every status as
+    (level int, name, message, hardware_id, ((key, value), ...))."""
+    lines = []
+    for level, name, message, hardware_id, values in statuses:
+        pairs = "\x1f".join(f"{k}\x1e{v}" for k, v in values)
+        lines.append(f"{int(level)}\x1d{name}\x1d{message}\x1d{hardware_id}\x1d{pairs}")
+    return tag_bytes(key, stamp_ns, b"diagnostics", "\x1c".join(lines).encode())

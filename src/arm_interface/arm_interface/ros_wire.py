@@ -412,3 +412,32 @@ def unpack_reference(
 
     times = t_ns / 1e9
     return times, nodes, field("positions", True), field("velocities", False), field("accelerations", False)
+
+
+# ---- signed diagnostics (arm_interface.command_auth, the run's documents) ----------------------
+def _statuses(msg) -> list[tuple]:
+    out = []
+    for st in msg.status:
+        level = st.level
+        level = int.from_bytes(level, "little") if isinstance(level, (bytes, bytearray)) \
+            else int(level)
+        out.append((level, st.name, st.message, st.hardware_id,
+                    tuple((kv.key, kv.value) for kv in st.values)))
+    return out
+
+
+def sign_diagnostics(key: bytes, msg) -> None:
+    """Put the run's tag of a diagnostic_msgs/DiagnosticArray in its header.frame_id."""
+    from arm_interface import command_auth
+
+    msg.header.frame_id = command_auth.diagnostics_tag(key, stamp_ns(msg), _statuses(msg))
+
+
+def diagnostics_signed_by(key: bytes, msg) -> bool:
+    """Whether a DiagnosticArray carries the run's tag (sign_diagnostics) under ``key``."""
+    import hmac
+
+    from arm_interface import command_auth
+
+    return hmac.compare_digest(command_auth.diagnostics_tag(key, stamp_ns(msg), _statuses(msg)),
+                               str(msg.header.frame_id))

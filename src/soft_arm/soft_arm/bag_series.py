@@ -184,6 +184,7 @@ def _decode(bag: Path, ns: str, skips: Skips):
                 d = json.loads(msg.data)
                 if not isinstance(d, dict):
                     raise ValueError("not a JSON object")
+                d.pop("auth", None)  # the run's signature (arm_interface.command_auth)
                 raw["scenario" if topic.endswith("/scenario") else "description"] = d
         except (ValueError, TypeError, KeyError, AttributeError) as exc:  # WireError: ValueError
             kind = parsed[2] if parsed is not None else topic.rsplit("/", 1)[-1]

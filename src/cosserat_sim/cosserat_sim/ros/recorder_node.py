@@ -27,6 +27,12 @@ Only the run's own: given the run key (environment SOFT_ARM_RUN_KEY, as `soft-ar
 a state or command whose HMAC tag is not its segment's is neither written nor acknowledged, only
 counted (``unauthentic_messages``): another run's tail on the same domain once stalled a run's
 acknowledgements for 30 s (its stamps were newer), and a rogue's commands are not the run's.
+The same holds for what decides how the bag is scored: ``<ns>/scenario`` (the reference node),
+``<ns>/description`` and ``/diagnostics`` (the simulator) are recorded only when signed with
+the run's document key (arm_interface.command_auth.document_key; the recorder signs its own
+status the same way): before, a second run refused on the same domain left its scenario and
+its simulator's refusal in the first run's bag, which was then scored as the wrong scenario
+with the other run's error.
 
 Exit: 0 on SIGINT/SIGTERM or when the driver has been gone from the graph for 1 s (a killed
 launcher leaves no recorder behind); 1 when the bag cannot be written (a full disk: one line);
@@ -62,7 +68,7 @@ from arm_interface.ros_params import (
     freeze_heap,
     leased_qos,
 )
-from arm_interface.ros_wire import qos_profile
+from arm_interface.ros_wire import diagnostics_signed_by, qos_profile, sign_diagnostics
 from arm_interface.wire_bytes import TagCheck
 from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
 from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
@@ -102,6 +108,7 @@ class RecorderNode(Node):
         try:
             self.tags = (TagCheck({k: command_auth.segment_key(run_key, k)
                                    for k in range(1, n_segments + 1)}) if run_key else None)
+            self.document_key = command_auth.document_key(run_key) if run_key else None
         except ValueError:
             raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
         self.unauthentic = 0
@@ -169,6 +176,8 @@ class RecorderNode(Node):
         write = self._write
         if self.tags is not None and parsed is not None and parsed[2] in ("state", "command"):
             write = self._authentic_writer(parsed[1], parsed[2])
+        elif self.document_key is not None and topic in self._documents():
+            write = self._document_writer(topic, cls)
 
         if self.executor_kind == "single":
             def on_message(data: bytes, info: dict, _topic: str = topic, _k: int = segment) -> None:
@@ -192,6 +201,34 @@ class RecorderNode(Node):
         def write(topic: str, data: bytes, log_ns: int, publish_ns: int, seg: int) -> None:
             if authentic(k, kind, data):
                 self._write(topic, data, log_ns, publish_ns, seg)
+            else:
+                self.unauthentic += 1
+        return write
+
+    def _documents(self) -> tuple[str, ...]:
+        """The topics whose messages must carry the run's document tag."""
+        return (wire.DIAGNOSTICS_TOPIC, self.namespace + "/scenario",
+                self.namespace + "/description")
+
+    def _document_writer(self, topic: str, cls):
+        """``_write`` for a run document's topic that drops (and counts) what the run's document
+        key did not sign."""
+        from rclpy.serialization import deserialize_message
+
+        key = self.document_key
+
+        def signed(data: bytes) -> bool:
+            try:
+                msg = deserialize_message(data, cls)
+            except Exception:  # noqa: BLE001 - bytes that are no such message: not the run's
+                return False
+            if topic == wire.DIAGNOSTICS_TOPIC:
+                return diagnostics_signed_by(key, msg)
+            return command_auth.verify_json(key, topic, msg.data)
+
+        def write(topic_: str, data: bytes, log_ns: int, publish_ns: int, seg: int) -> None:
+            if signed(data):
+                self._write(topic_, data, log_ns, publish_ns, seg)
             else:
                 self.unauthentic += 1
         return write
@@ -274,6 +311,8 @@ class RecorderNode(Node):
                                        hardware_id="recorder",
                                        values=[KeyValue(key=k, value=str(v))
                                                for k, v in values.items()])]
+        if self.document_key is not None:
+            sign_diagnostics(self.document_key, msg)
         self.diagnostics_pub.publish(msg)
 
     def _discover(self) -> None:

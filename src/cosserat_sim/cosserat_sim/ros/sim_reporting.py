@@ -11,9 +11,9 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from arm_interface import wire
+from arm_interface import command_auth, wire
 from arm_interface.cdr import PoseArrayEncoder
-from arm_interface.ros_wire import time_msg
+from arm_interface.ros_wire import sign_diagnostics, time_msg
 
 REJECTION_KINDS = ("auth", "length", "names", "nonfinite", "stamp")
 
@@ -143,11 +143,14 @@ class SimulatorReporting:
                                        values=self._key_values({**self._values(),
                                                                 **(extra or {})}))]
         msg.status += [self._segment_status(k) for k in self.segments]
+        key = getattr(self, "document_key", None)
+        if key is not None:
+            sign_diagnostics(key, msg)
         self.diagnostics_pub.publish(msg)
 
     def _publish_description(self) -> None:
         arm = self.arm
-        text = json.dumps({
+        document = ({
             "arm": self.params.arm, "arm_name": arm.name,
             "actuation_model": arm.actuation_model, "timing": "sampled", "mode": self.mode,
             "n_nodes": arm.n_nodes, "n_segments": arm.n_segments, "dt": arm.dt,
@@ -156,6 +159,10 @@ class SimulatorReporting:
             "total_mass_kg": float(getattr(self.sim, "total_mass", float("nan"))),
             "initial": "rest",
         })
+        topic = self.description_pub.topic_name
+        key = getattr(self, "document_key", None)
+        text = (command_auth.sign_json(key, topic, document) if key is not None
+                else json.dumps(document))
         self.description_pub.publish(String(data=text))
 
     # ---- visualization -----------------------------------------------------------------------

@@ -177,6 +177,8 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         try:
             self.keys = ({k: command_auth.segment_key(run_key, k) for k in self.segments}
                          if run_key else None)
+            #: signs <ns>/description and /diagnostics (the recorder keeps only the run's own)
+            self.document_key = command_auth.document_key(run_key) if run_key else None
         except ValueError:
             raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
 

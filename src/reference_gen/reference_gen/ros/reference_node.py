@@ -75,6 +75,7 @@ class ReferenceNode(Node):
         try:
             self.keys = ({k: command_auth.segment_key(run_key, k)
                           for k in range(1, self.arm.n_segments + 1)} if run_key else None)
+            self.document_key = command_auth.document_key(run_key) if run_key else None
         except ValueError:
             raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
         self.pubs = {
@@ -86,7 +87,11 @@ class ReferenceNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.scenario_pub = self.create_publisher(
             String, wire.normalize_namespace(self.params.namespace) + SCENARIO_SUFFIX, latched)
-        self.scenario_pub.publish(String(data=json.dumps(self.description())))
+        topic = self.scenario_pub.topic_name
+        self.scenario_pub.publish(String(data=json.dumps(self.description())
+                                         if self.document_key is None else
+                                         command_auth.sign_json(self.document_key, topic,
+                                                                self.description())))
         self.driver = DriverWatch(self, wire.state_topic(1, self.params.namespace),
                                   self.params.namespace)
         self.window_start = 0
