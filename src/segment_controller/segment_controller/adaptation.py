@@ -25,7 +25,8 @@ normalize the step: phi crosses zero with the reference, and a step normalized b
 there jumps. theta is kept within THETA_BOUNDS; the law feeds forward (1 + theta) K w.
 
 One scale per component for K and B together (E enters both): a separate damping scale was
-measured and not kept (shear tau x2 6.3 % against 4.9 %, shear E x1.3 1.7 % against 1.0 %).
+measured and not kept (with REFERENCE_RADIANS = 10: shear tau x2 6.3 % against 4.9 %, shear
+E x1.3 1.7 % against 1.0 %).
 """
 from __future__ import annotations
 
@@ -39,8 +40,11 @@ ERROR_WEIGHT = 1.0
 THETA_BOUNDS = (-0.75, 3.0)
 #: a fast reference brings the information of many cycles per second: the adaptation time is
 #: shortened to T_a / (1 + omega T_a / REFERENCE_RADIANS), omega (rad/s) the demand's own
-#: frequency, so that it spans at least about this many radians of the reference (1.6 periods)
-REFERENCE_RADIANS = 10.0
+#: frequency, so that it spans at least about this many radians of the reference (0.8 periods).
+#: Measured on shear (robustness table): 10 rad left tau x2 at 4.9 % and all_at_once at 3.9 %,
+#: 5 rad 3.0 % and 3.2 %, 3 rad 2.6 % and 3.1 %; 2 rad is unstable (noise_1pct 6.4 %, and the
+#: solver fails with one sensed channel per segment): 5 rad keeps a margin of 2.5 from it
+REFERENCE_RADIANS = 5.0
 #: memory (s) of the running estimate of omega^2 = <sum_n w_t^2> / <sum_n w^2>
 OMEGA_MEMORY_S = 1.0
 

@@ -14,6 +14,10 @@ from arm_interface.wire import ACTUATION_COMPONENTS, STRAIN_COMPONENTS  # noqa: 
 #: a reference range below this (in strain units, 1 or 1/m) counts as constant
 RANGE_FLOOR = 1e-12
 
+#: the issues' NRMSE targets, %, per component: half the paper's figures (bending 5.0 / 5.3,
+#: torsion 4.54, shear 6.15 / 6.3, extension 1.3), vx rounded to 3.1 as the issues state it
+TARGET_NRMSE_PERCENT = {"ux": 2.5, "uy": 2.65, "uz": 2.27, "vx": 3.1, "vy": 3.15, "vz": 0.65}
+
 #: Declared settling time, s: runs start at rest (passive equilibrium), and the scored metrics
 #: skip the first SETTLING_TIME_S while the controllers bring the arm onto the reference (the
 #: integral mode's time constant is (1 + p)/i = 2 s with the default gains; 5 s is 2.5 of them).

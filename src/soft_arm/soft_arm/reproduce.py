@@ -19,6 +19,7 @@ from segment_controller.law import GAIN_PRESETS
 
 from .experiment import INITIAL_CONDITIONS, RunSettings, run
 from .figures import write_figures
+from .metrics import TARGET_NRMSE_PERCENT
 
 #: the paper's reported NRMSE (%), Figs. 2-6 captions
 PAPER_NRMSE = {
@@ -27,8 +28,9 @@ PAPER_NRMSE = {
     "shear": {"vx": 6.15, "vy": 6.3},
     "extension": {"vz": 1.3},
 }
-#: issue 3's targets for active_stress on hydrogel and silicone_paper: half the paper's figures
-TARGET_NRMSE = {"bending": 2.5, "torsion": 2.27, "shear": 3.1, "extension": 0.65}
+#: the targets for active_stress on hydrogel and silicone_paper: half the paper's figures, per
+#: component (soft_arm.metrics.TARGET_NRMSE_PERCENT)
+TARGET_NRMSE = TARGET_NRMSE_PERCENT
 #: the hardware-true plant issue's shape targets (hydrogel, sampled, default gains, from rest)
 TARGET_TIP_ORIENTATION_DEG = 0.5
 TARGET_BACKBONE_PERCENT_L = 0.5
@@ -103,8 +105,8 @@ def table(results: list[dict]) -> str:
         s: RunSettings = r["settings"]
         label = s.timing + (f" (segment {s.fail_segment} failed)" if s.fail_segment else "")
         arm = s.arm + (f" (amplitude x{s.amplitude_scale:g})" if s.amplitude_scale else "")
-        target = TARGET_NRMSE[s.scenario] if s.actuation == "active_stress" and not s.fail_segment \
-            and s.arm in ("hydrogel", "silicone_paper") else None
+        targeted = s.actuation == "active_stress" and not s.fail_segment \
+            and s.arm in ("hydrogel", "silicone_paper")
         head = f"| {s.scenario} | {arm} | {s.actuation} | {label} | {gains_name(s)} | {s.initial} "
         if "error" in r:
             lines.append(head + f"| - | failed: {r['error'].splitlines()[0][:140]} | | | | | | | |")
@@ -113,6 +115,7 @@ def table(results: list[dict]) -> str:
         shape = m.get("shape", {})
         for comp, paper in PAPER_NRMSE[s.scenario].items():
             val = m["nrmse_percent"].get(comp)
+            target = TARGET_NRMSE[comp] if targeted else None
             ok = "" if target is None or val is None else (" ✓" if val <= target else " ✗")
             lines.append(head + f"| {comp} | {_fmt(val)}{ok} | "
                          f"{_fmt(m['nrmse_percent_whole_run'].get(comp))} | {paper} | "
@@ -157,7 +160,7 @@ def summary(results: list[dict], arm: str = "hydrogel") -> str:
                 tip = shape.get("tip_orientation_error_max_deg")
                 bb = shape.get("backbone_max_error_percent_L")
                 if with_target:
-                    t = TARGET_NRMSE[scenario]
+                    t = TARGET_NRMSE[comp]
                     cells += [f"{_fmt(val)}{' ✓' if val is not None and val <= t else ' ✗'}",
                               f"{t}",
                               f"{_fmt(tip)}{' ✓' if tip is not None and tip <= TARGET_TIP_ORIENTATION_DEG else ' ✗'}",

@@ -46,10 +46,11 @@ from segment_controller.estimation import EstimatorSettings
 from segment_controller.law import LawOptions
 
 from .experiment import RunSettings, run
+from .metrics import TARGET_NRMSE_PERCENT
 
 ARM = "hydrogel"
 #: half the paper's NRMSE per component, % (issue 9's targets)
-TARGET_NRMSE = {"ux": 2.5, "uy": 2.65, "uz": 2.27, "vx": 3.1, "vy": 3.15, "vz": 0.65}
+TARGET_NRMSE = TARGET_NRMSE_PERCENT
 TARGET_TIP_DEG, TARGET_BACKBONE_PERCENT_L = 1.0, 1.0
 #: case -> its effects (initial, E scale, tau scale, noise share, rates, lag s, drop, sensed)
 CASES: dict[str, dict] = {
