@@ -5,7 +5,8 @@
   processes a test starts inherit it). Ids come from a pool: SOFT_ARM_TEST_DOMAIN_IDS ("80-85")
   if set; else, when ROS_DOMAIN_ID is set outside 1..40 (a developer's own range), that one id;
   else 1..40 (what `make test` uses), starting at ROS_DOMAIN_ID (random per `make test` run) or an
-  id derived from the PID.
+  id derived from the PID. That starting id stays the session's default, for processes started
+  without a fixture; ``domain_ids()`` gives a module- or session-scoped fixture an id of its own.
 - The packages are imported as installed (`make venv`); only when one is not importable is its
   source directory put on sys.path, so a bare checkout still runs the pure-library tests.
 """
@@ -52,7 +53,19 @@ _START = _POOL.index(int(_current)) if _current.isdigit() and int(_current) in _
     else os.getpid() % len(_POOL)
 # Tests that start ROS processes without the fixture still stay off the default domain 0.
 os.environ["ROS_DOMAIN_ID"] = str(_POOL[_START])
-_DOMAIN_IDS: Iterator[int] = itertools.islice(itertools.cycle(_POOL), _START, None)
+# the session's default id is for processes started without a fixture: the draws begin after it
+_DOMAIN_IDS: Iterator[int] = itertools.islice(itertools.cycle(_POOL), _START + 1, None) \
+    if len(_POOL) > 1 else itertools.cycle(_POOL)
+
+
+@pytest.fixture(scope="session")
+def domain_ids():
+    """``domain_ids()`` draws a ROS_DOMAIN_ID of its own from the pool, for a module- or
+    session-scoped fixture that starts ROS processes (a test takes ``ros_domain_id``). Never the
+    session's default id in os.environ: two module fixtures on that one id ran back to back, and
+    a node of the first still exiting answered the second run's states (a strain difference of
+    703 against the clean run)."""
+    return lambda: next(_DOMAIN_IDS)
 
 
 @pytest.fixture

@@ -106,8 +106,8 @@ def read_bag(bag: Path):
 
 
 @pytest.fixture(scope="module")
-def lockstep_run(tmp_path_factory):
-    domain_id = int(os.environ["ROS_DOMAIN_ID"])  # conftest: this session's own id
+def lockstep_run(tmp_path_factory, domain_ids):
+    domain_id = domain_ids()  # conftest: an id of its own
     out = tmp_path_factory.mktemp("launch") / "run"
     probe = GraphProbe(domain_id)
     try:

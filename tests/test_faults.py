@@ -227,8 +227,8 @@ KILL_AT_STEP = 50
 
 
 @pytest.fixture(scope="module")
-def killed_run(tmp_path_factory):
-    domain_id = int(os.environ["ROS_DOMAIN_ID"])  # conftest: this session's own id
+def killed_run(tmp_path_factory, domain_ids):
+    domain_id = domain_ids()  # conftest: an id of its own
     tmp = tmp_path_factory.mktemp("kill")
     system = System(tmp, domain_id, KILL_DURATION_S)
     name = f"segment_controller_{KILLED}"
@@ -340,8 +340,8 @@ def clean_in_process():
 
 
 @pytest.fixture(scope="module")
-def rogue_run(tmp_path_factory):
-    domain_id = int(os.environ["ROS_DOMAIN_ID"])
+def rogue_run(tmp_path_factory, domain_ids):
+    domain_id = domain_ids()  # conftest: an id of its own (not killed_run's)
     tmp = tmp_path_factory.mktemp("rogue")
     spec = ",".join(f"{k}:{kind}" for k, kind in BAD_SEGMENTS.items())
     rogue = [PYTHON, str(Path(__file__).resolve()), "--rogue", spec]

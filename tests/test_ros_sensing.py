@@ -13,7 +13,6 @@ feedforward (LawOptions.adaptation_time):
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 
@@ -73,12 +72,12 @@ def _final_simulator_status(bag) -> dict:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, domain_ids):
     from segment_controller.estimation import EstimatorSettings
     from segment_controller.law import LawOptions
     from soft_arm.experiment import RunSettings, run
 
-    domain_id = int(os.environ["ROS_DOMAIN_ID"])
+    domain_id = domain_ids()  # conftest: an id of its own
     out = tmp_path_factory.mktemp("sensing") / "run"
     sim = [f"sensor_noise_sigma:={SIGMA}", "publish_rates:=false",
            f"sensed_nodes_per_segment:={SENSED}", f"sensor_drop_probability:={DROP}",

@@ -160,7 +160,10 @@ def main(argv: list[str] | None = None) -> int:
         gone = Future()
 
         def watch() -> None:
-            if node.get_clock().now().nanoseconds > 0:  # sim time runs: the driver is ours
+            # sim time runs, or the driver's heartbeat came: the driver is up. The heartbeat too:
+            # a reference node once outlived a killed simulator by 30 s without a word (1 run in
+            # about 25); armed on sim time alone, one that missed /clock would never judge
+            if node.get_clock().now().nanoseconds > 0 or node.driver.beats > 0:
                 node.driver.arm()
             if node.driver.check() and not gone.done():
                 print(f"reference: the driver is gone ({node.driver.reason}): exiting", file=sys.stderr,
