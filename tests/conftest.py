@@ -62,9 +62,8 @@ _DOMAIN_IDS: Iterator[int] = itertools.islice(itertools.cycle(_POOL), _START + 1
 def domain_ids():
     """``domain_ids()`` draws a ROS_DOMAIN_ID of its own from the pool, for a module- or
     session-scoped fixture that starts ROS processes (a test takes ``ros_domain_id``). Never the
-    session's default id in os.environ: two module fixtures on that one id ran back to back, and
-    a node of the first still exiting answered the second run's states (a strain difference of
-    703 against the clean run)."""
+    session's default id in os.environ, which module fixtures used to share back to back (a node
+    of one still exiting could meet the next)."""
     return lambda: next(_DOMAIN_IDS)
 
 

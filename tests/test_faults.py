@@ -44,6 +44,8 @@ REPO = Path(__file__).resolve().parents[1]
 N_NODES = 40  # hydrogel preset at N = 40: 8 segments of 5 nodes, dt = 0.1 s
 COMMAND_TIMEOUT_S = 0.5
 BAD_SEGMENTS = {2: "length", 3: "names", 5: "nonfinite", 6: "stamp"}
+#: samples ahead of a rogue's "future" command (kind ``stamp``)
+FUTURE_STEPS = 100_000
 
 
 def _env(domain_id: int) -> dict[str, str]:
@@ -522,7 +524,8 @@ def test_solver_failure_stops_the_run_cleanly(tmp_path, ros_domain_id):
 def rogue_main(argv: list[str]) -> int:
     """Node ``rogue``: for each state sample of segment k, publishes one bad command of its kind
     on ``/arm/segment_<k>/command``, stamped with the sample's stamp (so only the content is
-    wrong), except kind ``stamp``: a well-formed command stamped 5 samples ahead, then one off the
+    wrong), except kind ``stamp``: a well-formed command stamped FUTURE_STEPS samples ahead (beyond
+    any run here, however far the rogue lags), then one off the
     sample grid, then one two samples back (late), in turn; kind ``good``: a well-formed command
     stamped for the current sample (only its sender is wrong); kind ``huge``: the same with
     efforts of 1e6 (N, N m); kind ``future_state``: a
@@ -603,7 +606,10 @@ def rogue_main(argv: list[str]) -> int:
         elif kind == "nonfinite":
             effort[1], effort[4] = math.nan, math.inf
         elif kind == "stamp":
-            stamp += (5 * dt_ns, dt_ns // 3, -2 * dt_ns)[sent[k] % 3]
+            # far ahead, not 5 samples: a rogue lagging 5 samples behind (a loaded machine) once
+            # sent the "future" command for exactly the current sample, which without a run key
+            # is a valid answer (strains 703 off the clean run)
+            stamp += (FUTURE_STEPS * dt_ns, dt_ns // 3, -2 * dt_ns)[sent[k] % 3]
         elif kind == "huge":
             effort = np.full(6 * len(nodes), 1e6)  # far beyond any actuator
         elif kind == "reference":
