@@ -215,6 +215,11 @@ def test_final_diagnostics_report_a_clean_run(lockstep_run):
     recorder = [st for d in diagnostics for st in d.status if st.name == "soft_arm/recorder"]
     assert recorder and all(int({kv.key: kv.value for kv in st.values}["lost_samples"]) == 0
                             for st in recorder)
+    # the recorder runs without sim time, yet stamps its status with the run's (newest /clock)
+    stamps = [d.header.stamp.sec + 1e-9 * d.header.stamp.nanosec for d in diagnostics
+              if any(st.name == "soft_arm/recorder" for st in d.status)]
+    assert stamps == sorted(stamps) and 0.0 <= stamps[0] and stamps[-1] <= DURATION_S + 1e-9
+    assert stamps[-1] >= DURATION_S - 0.1 - 1e-9, stamps  # its final status: the last sample
     assert segment_names == {f"soft_arm/simulator/segment_{k}" for k in range(1, N_SEGMENTS + 1)}
 
 
@@ -235,6 +240,18 @@ def test_realtime_mode_is_paced_and_records_every_step(tmp_path, ros_domain_id):
     for k in range(1, N_SEGMENTS + 1):
         got = sorted(s for (j, s) in states if j == k)
         assert got == [wire.seconds_to_nanoseconds(i * 0.1) for i in range(11)], (k, got)
+
+
+def test_realtime_controllers_get_the_sample_period_as_their_answer_deadline(tmp_path):
+    from soft_arm.launcher import LaunchSettings, node_commands
+
+    for mode, expected in (("realtime", "answer_deadline_s:=0.1"), ("lockstep", None)):
+        commands = dict(node_commands(LaunchSettings(scenario=SCENARIO, mode=mode,
+                                                     out=tmp_path), 8, None))
+        for k in range(1, N_SEGMENTS + 1):
+            argv = commands[f"segment_controller_{k}"]
+            deadline = [a for a in argv if a.startswith("answer_deadline_s:=")]
+            assert deadline == ([expected] if expected else []), (mode, argv)
 
 
 def test_bad_scenario_fails_loudly(ros_domain_id):

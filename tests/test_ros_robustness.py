@@ -3,6 +3,8 @@ real DDS between real processes:
 
 - the recorder stopped (SIGSTOP) for 1 s mid-run: lockstep waits for it and the bag still holds
   every state sample of every segment (the recorder's acknowledgements are the back-pressure);
+- a controller stopped (SIGSTOP) for 0.45 s in real time: it counts its answers to the queued
+  samples late and does not integrate them;
 - the recorder killed mid-run: the run stops with a clear error and a non-zero exit;
 - the launcher killed (SIGKILL): every node of the run exits by itself;
 - the simulator killed: every other node exits by itself (graph watch of the driver);
@@ -209,6 +211,31 @@ def test_recorder_stalled_for_1s_loses_nothing(tmp_path, ros_domain_id):
              if d["name"] == "soft_arm/simulator"][-1]
     assert int(final["recorder_stalls"]) >= 1, final  # lockstep did wait for the recorder
     assert "bag complete" in run.text()
+
+
+def test_stalled_controller_in_real_time_freezes_its_integral_on_its_late_answers(
+        tmp_path, ros_domain_id):
+    """Real time (dt = 0.1 s): segment 3's controller stopped for 0.45 s. The states queued
+    meanwhile are answered after their deadline (the driver has stepped on with zero actuation);
+    the controller tells so from the stamps and its own clock (segment_controller.deadline)
+    and does not integrate those samples; the run completes."""
+    run = Launch(ros_domain_id, tmp_path / "run", "--mode", "realtime", "--duration", "8",
+                 "--no-report")
+    try:
+        run.wait_step(25)
+        (controller,) = [p for p in _processes(ros_domain_id, "controller_node")
+                         if b"segment:=3" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        os.kill(controller, signal.SIGSTOP)
+        time.sleep(0.45)
+        os.kill(controller, signal.SIGCONT)
+        code = run.wait(timeout=120)
+    finally:
+        run.cleanup()
+    assert code == 0, run.text()[-3000:]
+    log = (tmp_path / "run" / "logs" / "segment_controller_3.log").read_text()
+    late = [line for line in log.splitlines() if "goes out late" in line]
+    assert late and "integral frozen for this sample" in late[0], log[-3000:]
+    print(late[0])
 
 
 def test_killed_recorder_stops_the_run(tmp_path, ros_domain_id):

@@ -126,12 +126,14 @@ class JointStateEncoder:
         b.uint32(0)  # stamp.sec (int32)
         b.uint32(0)  # stamp.nanosec
         self._frame_at = b.string("\x00" * self.frame_id_length) + 4
+        self.frame_at = self._frame_at  #: offset of the frame_id's first character
         b.align(4)
         self.names_matcher = NamesMatcher(self.names)
         at = len(b.buf)
         b.buf += self.names_matcher.block
         b.padding.extend(at + i for i in np.flatnonzero(self.names_matcher._mask == 0))
         self._array_at = tuple(b.doubles(n) for n in self.lengths)
+        self.array_at = self._array_at  #: offsets of the first position/velocity/effort value
         self.template = bytes(b.buf)
         self.padding = np.array(b.padding, dtype=np.int64)  #: offsets of padding bytes
         self._buf = bytearray(self.template)
@@ -158,6 +160,45 @@ class JointStateEncoder:
                     raise CdrError(f"{flat.size} values for an array of {n}")
                 view[:] = flat
         return bytes(buf)
+
+
+class FixedLayoutReader:
+    """Reads JointState bytes of exactly one layout (an encoder's: its names, array lengths and
+    frame_id length) without a parse: the bytes must have the template's size and equal it
+    everywhere but the stamp, the frame_id's characters and the values (a few slice compares).
+    ``read`` returns a JointStateView, or None for any other bytes (other names or lengths, a
+    sender whose padding bytes are not zero): the caller then takes decode_joint_state."""
+
+    def __init__(self, encoder: JointStateEncoder) -> None:
+        t = encoder.template
+        self.size = encoder.size
+        self.lengths = encoder.lengths
+        self.array_at = encoder.array_at
+        self.frame = (encoder.frame_at, encoder.frame_at + encoder.frame_id_length)
+        self.names_raw = encoder.names_matcher.block
+        # the constant byte ranges: the frame_id length, and everything between the frame_id's
+        # characters and the first value, between the arrays, and after the last
+        ends = [at + 8 * n for at, n in zip(self.array_at, self.lengths)]
+        starts = [self.frame[1]] + ends
+        stops = list(self.array_at) + [self.size]
+        self._constant = [(12, 16, t[12:16])] + [(a, b, t[a:b]) for a, b in zip(starts, stops)
+                                                  if b > a]
+
+    def read(self, data: bytes) -> JointStateView | None:
+        if len(data) != self.size or data[:2] != b"\x00\x01":
+            return None
+        for a, b, expected in self._constant:
+            if data[a:b] != expected:
+                return None
+        try:
+            frame_id = data[self.frame[0]:self.frame[1]].decode()
+        except UnicodeDecodeError:
+            return None
+        sec, nanosec = struct.unpack_from("<iI", data, 4)
+        arrays = [np.frombuffer(data, dtype="<f8", count=n, offset=at)
+                  for at, n in zip(self.array_at, self.lengths)]
+        return JointStateView(sec, nanosec, frame_id, self.names_raw, *arrays,
+                              names_matched=True)
 
 
 @dataclass(frozen=True)

@@ -47,9 +47,16 @@ def tag(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes) -> str:
 
 def tag_bytes(key: bytes, stamp_ns: int, names_bytes: bytes, values: bytes) -> str:
     """``tag`` with the names already joined by newlines and encoded (a node's constant)."""
+    return tag_parts(key, stamp_ns, names_bytes, (bytes(values),))
+
+
+def tag_parts(key: bytes, stamp_ns: int, names_bytes: bytes, parts) -> str:
+    """``tag_bytes`` over the concatenation of ``parts`` (buffers: bytes, memoryviews or
+    C-contiguous arrays), taken as they are, without a copy (the hot path's own values)."""
     mac = hmac.new(key, struct.pack("<q", int(stamp_ns)), hashlib.sha256)
     mac.update(names_bytes)
-    mac.update(bytes(values))
+    for part in parts:
+        mac.update(part)
     return PREFIX + mac.hexdigest()
 
 

@@ -10,6 +10,8 @@ takes ``ros_wire``'s general path, which names what is wrong.
 """
 from __future__ import annotations
 
+import hmac
+import math
 from typing import Sequence
 
 import numpy as np
@@ -22,6 +24,15 @@ TAG_LENGTH = len(command_auth.PREFIX) + 64
 
 def _split(t_ns: int) -> tuple[int, int]:
     return wire.split_nanoseconds(int(t_ns))
+
+
+def all_finite(*arrays: np.ndarray) -> bool:
+    """Whether every value of the float arrays is finite: one sum each (finite iff every
+    element is), the elementwise test only when a sum is not (an overflow of finite values)."""
+    for a in arrays:
+        if not math.isfinite(a.sum()) and not np.isfinite(a).all():
+            return False
+    return True
 
 
 class SegmentStateWriter:
@@ -38,10 +49,10 @@ class SegmentStateWriter:
                key: bytes | None = None) -> bytes:
         strain = np.ascontiguousarray(strain, dtype=np.float64)
         rate = np.ascontiguousarray(rate, dtype=np.float64)
-        if not (np.isfinite(strain).all() and np.isfinite(rate).all()):
+        if not all_finite(strain, rate):
             raise wire.WireError("state contains NaN or Inf")
-        frame_id = "" if key is None else command_auth.tag_bytes(
-            key, t_ns, self.encoder.names_bytes, strain.tobytes() + rate.tobytes())
+        frame_id = "" if key is None else command_auth.tag_parts(
+            key, t_ns, self.encoder.names_bytes, (strain.data, rate.data))
         return self.encoder.encode(*_split(t_ns), strain, rate, frame_id=frame_id)
 
 
@@ -56,10 +67,10 @@ class SegmentCommandWriter:
 
     def encode(self, t_ns: int, actuation: np.ndarray, key: bytes | None = None) -> bytes:
         actuation = np.ascontiguousarray(actuation, dtype=np.float64)
-        if not np.isfinite(actuation).all():
+        if not all_finite(actuation):
             raise wire.WireError("actuation contains NaN or Inf")
-        frame_id = "" if key is None else command_auth.tag_bytes(
-            key, t_ns, self.encoder.names_bytes, actuation.tobytes())
+        frame_id = "" if key is None else command_auth.tag_parts(
+            key, t_ns, self.encoder.names_bytes, (actuation.data,))
         return self.encoder.encode(*_split(t_ns), effort=actuation, frame_id=frame_id)
 
 
@@ -80,8 +91,18 @@ class SegmentReader:
         self.names = list(wire.cached_names(tuple(int(j) for j in nodes), components))
         self.names_bytes = "\n".join(self.names).encode()
         self.matcher = cdr.NamesMatcher(self.names)
+        n6 = 6 * self.n
+        lengths = (n6, n6, 0) if kind == "state" else (0, 0, n6)
+        # the expected layouts, tagged or not, read without a parse
+        self.layouts = [cdr.FixedLayoutReader(cdr.JointStateEncoder(self.names, *lengths, frame))
+                        for frame in (TAG_LENGTH, 0)]
 
     def read(self, data: bytes) -> tuple[cdr.JointStateView, np.ndarray] | None:
+        for layout in self.layouts:
+            view = layout.read(data)
+            if view is not None:
+                values = view.position if self.kind == "state" else view.effort
+                return view, values.reshape(self.n, 6).copy()
         view = cdr.decode_joint_state(data, self.matcher)
         n6 = 6 * self.n
         if self.kind == "state":
@@ -96,10 +117,10 @@ class SegmentReader:
 
     def tagged_by(self, key: bytes, view: cdr.JointStateView) -> bool:
         """Whether the view's frame_id is its tag under ``key`` (the values' bytes as sent)."""
-        values = (view.position.tobytes() + view.velocity.tobytes() if self.kind == "state"
-                  else view.effort.tobytes())
-        return command_auth.verify_bytes(key, view.stamp_ns, self.names_bytes, values,
-                                         view.frame_id)
+        parts = ((view.position.data, view.velocity.data) if self.kind == "state"
+                 else (view.effort.data,))
+        return hmac.compare_digest(
+            command_auth.tag_parts(key, view.stamp_ns, self.names_bytes, parts), view.frame_id)
 
 
 class TagCheck:

@@ -26,7 +26,7 @@
 /**/recorder:
   ros__parameters:
     output: out/bag             # rosbag2 directory (metadata.yaml + .mcap)
-    use_sim_time: true
+    use_sim_time: false         # its status carries the newest recorded /clock stamp
 
 /**/segment_controller_1:
   ros__parameters:

@@ -216,6 +216,14 @@ class _Sample:
     t: float
     strain: np.ndarray
     rate: np.ndarray
+    #: the read-only array the strain was copied from (a cached reference sample's): the same
+    #: object again is the same strain without a compare
+    source: np.ndarray | None = None
+
+
+def _same_strain(sample: _Sample, strain: np.ndarray) -> bool:
+    return (strain is sample.source and not strain.flags.writeable) or np.array_equal(
+        sample.strain, strain)
 
 
 def _is_segment_reference(value) -> bool:
@@ -277,8 +285,10 @@ class SegmentController:
             raise ValueError("the adaptive feedforward (adaptation_time > 0) needs sampled "
                              "timing and the active_stress actuation model")
         self._options = options
+        self._plain = options == _NO_OPTIONS  #: no lag, limits or adaptation: the bare law
         self._phi = math.exp(-segment.dt / options.actuator_lag) if options.actuator_lag else 0.0
         self._limits = options.limits()
+        self._limits_on = bool(np.any(np.isfinite(self._limits)))
         self._actuator_model = np.zeros((n, 6))  # a_hat: the actuators' output, N and N m
         self._previous_feedforward: np.ndarray | None = None
         self._segment = segment
@@ -414,7 +424,7 @@ class SegmentController:
         tol = self._time_tolerance
         for i, sample in enumerate(self._history):
             if abs(sample.t - t) <= tol:
-                if np.array_equal(sample.strain, strain):
+                if _same_strain(sample, strain):
                     return sample.rate
                 if i != len(self._history) - 1:
                     raise ValueError(
@@ -435,7 +445,8 @@ class SegmentController:
         previous = self._history[-2].strain if len(self._history) >= 2 else last.strain
         c = self._bdf
         rate = c.c0 * strain + c.c1 * last.strain + c.c2 * previous + c.d1 * last.rate
-        self._history.append(_Sample(t, strain.copy(), rate))
+        self._history.append(_Sample(t, strain.copy(), rate,
+                                     None if strain.flags.writeable else strain))
         del self._history[:-3]
         return rate
 
@@ -530,7 +541,7 @@ class SegmentController:
         strain = np.asarray(reference.strain, dtype=float)
         for sample in self._history:
             if abs(sample.t - reference.t) <= self._time_tolerance:
-                if not np.array_equal(sample.strain, strain):
+                if not _same_strain(sample, strain):
                     raise ValueError(f"segment {self._segment.segment}: reference_now at "
                                      f"t = {reference.t} s differs from the one in the history")
                 return sample.rate
@@ -595,7 +606,7 @@ class SegmentController:
             before = self._error_integral.copy() if self._limits_on else None
             self._integrate(x, reference_now)
         area = self.measured_area_scale(x)
-        if self._options == _NO_OPTIONS:
+        if self._plain:
             return self._sampled_law(reference_next, reference_now, area, x, xt)
         offset, strain_gain, rate_gain = self._law(reference_next, reference_now, area)
         a = offset - strain_gain * x - rate_gain * xt
@@ -605,10 +616,6 @@ class SegmentController:
         """Set the lag model's actuator output a_hat (n, 6), N and N m (e.g. the actuation
         that holds the arm at the start; reset() sets it to zero)."""
         self._actuator_model = _as_state("actuation", actuation, self.n_nodes).copy()
-
-    @property
-    def _limits_on(self) -> bool:
-        return bool(np.any(np.isfinite(self._limits)))
 
     def _feedforward(self, reference, area) -> np.ndarray:
         """The law's feedforward terms at reference (n, 6) with the sections of area (n,)."""

@@ -128,12 +128,12 @@ def _nodes(context):
                     namespace=NAMESPACE, output="screen", additional_env=keys.get("recorder"),
                     parameters=[params, {"output": LaunchConfiguration("output"),
                                          "namespace": "/" + NAMESPACE,
-                                         "arm.n_segments": N_SEGMENTS, "use_sim_time": True}])
+                                         "arm.n_segments": N_SEGMENTS, "use_sim_time": False}])
     reference = Node(package="reference_gen", executable="reference", name="reference",
                      namespace=NAMESPACE, output="screen", additional_env=keys.get("reference"),
                      parameters=[params, {**shared, "scenario": scenario,
                                           "duration": resolved["duration"], "horizon_s": 0.0,
-                                          "use_sim_time": True}])
+                                          "use_sim_time": False}])  # the whole run at start-up
     controllers = [
         Node(package="segment_controller", executable="segment_controller",
              name=f"segment_controller_{k}", namespace=NAMESPACE, output="screen",

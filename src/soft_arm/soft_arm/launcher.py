@@ -168,21 +168,25 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None,
     if bag_dir is not None:
         cmds.append(("recorder", [py, "-m", RECORDER_MODULE] + ros_args(
             "recorder", ns, {"output": str(bag_dir), "namespace": s.namespace,
-                             "arm.n_segments": int(n_segments), "use_sim_time": True})))
+                             "arm.n_segments": int(n_segments), "use_sim_time": False})))
     cmds.append(("reference", [py, "-m", REFERENCE_MODULE] + ros_args(
         "reference", ns, {**ex, **arm_params, "scenario": s.scenario,
                           "amplitude_scale": float(s.amplitude_scale),
                           **({} if s.ramp_time is None else {"ramp_time": float(s.ramp_time)}),
                           "duration": float(resolved["duration"]),
                           "horizon_s": float(s.reference_horizon_s),
-                          "use_sim_time": True})))
+                          # sim time only to renew windows: /clock wakes a node every step
+                          "use_sim_time": s.reference_horizon_s > 0.0})))
+    # real time: an answer is due one sample period after its state; the controllers freeze
+    # their integral on a sample they estimate to answer late (segment_controller.deadline)
+    deadline = ({"answer_deadline_s": float(resolved["arm"].dt)} if s.mode == "realtime" else {})
     for k in range(1, n_segments + 1):
         name = f"segment_controller_{k}"
         cmds.append((name, [py, "-m", CONTROLLER_MODULE] + ros_args(
             # no sim time: a controller keys everything on its state stamps, and a /clock
             # subscription would wake eight more processes every step for nothing
             name, ns, {**ex, **arm_params, "segment": k, **gains, "use_sim_time": False,
-                       **s.controller_params})))
+                       **deadline, **s.controller_params})))
     wait = [f"segment_controller_{k}" for k in range(1, n_segments + 1)]
     if bag_dir is not None:
         wait.append("recorder")

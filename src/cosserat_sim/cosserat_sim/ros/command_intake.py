@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState
 from arm_interface import command_auth, wire
 from arm_interface.cdr import CdrError
 from arm_interface.ros_wire import WireError, stamp_ns, unpack_command
+from arm_interface.wire_bytes import all_finite
 from cosserat_sim.ros.sim_reporting import REJECTION_KINDS
 
 
@@ -79,8 +80,8 @@ class CommandIntake:
         if self.keys is not None and not self.command_readers[k].tagged_by(self.keys[k], view):
             return (view.stamp_ns, None, "auth",
                     "not tagged with segment k's key (not its matched controller)")
-        bad = np.flatnonzero(~np.isfinite(actuation.reshape(-1)))
-        if bad.size:
+        if not all_finite(actuation):
+            bad = np.flatnonzero(~np.isfinite(actuation.reshape(-1)))
             return (view.stamp_ns, None, "nonfinite",
                     f"NaN or Inf in effort (flat index {bad[:5].tolist()})")
         return view.stamp_ns, actuation, "", ""

@@ -123,6 +123,9 @@ class RecorderNode(Node):
         self.jump_ns: dict[int, int | None] = {k: None for k in self.latest_ns}
         self.dt_ns = 0  #: sample period, from the first two stamps of a state topic
         self.acked_ns = -1
+        #: the newest /clock stamp recorded (ns): the stamp of the recorder's own status, so it
+        #: runs without use_sim_time (whose /clock subscription would wake it once more a step)
+        self.sim_time_ns = 0
         self.write_error: str | None = None
         self.ack_pub = self.create_publisher(Int64, self.namespace + RECORDER_ACK_SUFFIX,
                                              leased_qos())  # its death shows within 1 s
@@ -178,6 +181,8 @@ class RecorderNode(Node):
             write = self._authentic_writer(parsed[1], parsed[2])
         elif self.document_key is not None and topic in self._documents():
             write = self._document_writer(topic, cls)
+        elif topic == wire.CLOCK_TOPIC:
+            write = self._clock_writer(write)
 
         if self.executor_kind == "single":
             def on_message(data: bytes, info: dict, _topic: str = topic, _k: int = segment) -> None:
@@ -192,6 +197,15 @@ class RecorderNode(Node):
                 write(_topic, data, now, now, _k)
 
         self._subscriptions_by_topic[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+
+    def _clock_writer(self, write):
+        """``write`` for /clock that also keeps its newest stamp (sim_time_ns)."""
+        def clock_write(topic: str, data: bytes, log_ns: int, publish_ns: int, k: int) -> None:
+            if len(data) >= 12:
+                sec, nanosec = struct.unpack_from("<iI", data, 4)  # rosgraph_msgs/Clock CDR
+                self.sim_time_ns = max(self.sim_time_ns, sec * 1_000_000_000 + nanosec)
+            write(topic, data, log_ns, publish_ns, k)
+        return clock_write
 
     def _authentic_writer(self, k: int, kind: str):
         """``_write`` for segment k's ``kind`` topic that drops (and counts) what its tag does
@@ -306,7 +320,7 @@ class RecorderNode(Node):
                   "unauthentic_messages": self.unauthentic,
                   **{f"lost_samples_segment_{k}": v for k, v in self.lost.items()}}
         msg = DiagnosticArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = wire.split_nanoseconds(self.sim_time_ns)
         msg.status = [DiagnosticStatus(level=level, name="soft_arm/recorder", message=message,
                                        hardware_id="recorder",
                                        values=[KeyValue(key=k, value=str(v))

@@ -3,10 +3,10 @@
 Each ``<ns>/segment_<k>/reference`` (trajectory_msgs/JointTrajectory, transient-local, depth 1)
 carries the segment's reference at the sample times t_i = i dt of the whole run (i = 0 .. n + 1,
 so the controller's feedforward at t_{i+1} exists for the last state too), published once at
-start-up. The node is therefore never on the per-step path. With ``horizon_s`` > 0 it publishes a
-window [t_w, t_w + horizon] instead and renews it (a window starting half a horizon later) when
-sim time passes the window's middle; controllers keep the previous window until the new one
-arrives.
+start-up. The node is therefore never on the per-step path (it then turns ``use_sim_time`` off:
+it reads no clock). With ``horizon_s`` > 0 it publishes a window [t_w, t_w + horizon] instead and
+renews it (a window starting half a horizon later) when sim time passes the window's middle;
+controllers keep the previous window until the new one arrives.
 
 It also publishes, once and transient-local (depth 1, reliable), ``<ns>/scenario``
 (std_msgs/String, JSON; docs/interfaces.md): what a report needs to rebuild the reference, since
@@ -29,6 +29,7 @@ import sys
 import numpy as np
 import rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from std_msgs.msg import String
@@ -98,6 +99,10 @@ class ReferenceNode(Node):
         self._publish_window(0)
         if self.horizon_s > 0.0 and self._window_end(0) < self.last_index:
             self.create_timer(0.05, self._renew)  # sim-time timer when use_sim_time is set
+        elif self.get_parameter("use_sim_time").value:
+            # the whole run is out: this node never reads its clock again, and sim time would
+            # only wake it on every step's /clock (a quarter of a controller's work, measured)
+            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
 
     def description(self) -> dict:
         """The ``<ns>/scenario`` JSON (see the module docstring)."""
@@ -163,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
             # sim time runs, or the driver's heartbeat came: the driver is up. The heartbeat too:
             # a reference node once outlived a killed simulator by 30 s without a word (1 run in
             # about 25); armed on sim time alone, one that missed /clock would never judge
-            if node.get_clock().now().nanoseconds > 0 or node.driver.beats > 0:
+            clock = node.get_clock()
+            if node.driver.beats > 0 or (clock.ros_time_is_active and clock.now().nanoseconds > 0):
                 node.driver.arm()
             if node.driver.check() and not gone.done():
                 print(f"reference: the driver is gone ({node.driver.reason}): exiting", file=sys.stderr,

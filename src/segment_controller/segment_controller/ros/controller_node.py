@@ -14,7 +14,11 @@ Parameters: ``segment`` (1..n_segments), the gains ``p1 v1 p2 v2 km1 km2 i1 i2``
 ``reference_rate`` (bdf | analytic) and the arm parameters (arm_interface.ros_params.
 ARM_PARAMETERS: arm, actuation, n_nodes, dt, tip_radius, namespace: the controller's model of the
 arm). It never reads its clock (everything is keyed on the state stamps), so it runs without
-``use_sim_time``: a /clock subscription would only wake it once more per step. The node is named ``segment_controller_<segment>``
+``use_sim_time``: a /clock subscription would only wake it once more per step.
+``answer_deadline_s`` (s, default 0 = off; soft-arm launch sets the sample period dt in real-time
+mode): the integral skips a sample whose answer this process estimates to go out late
+(segment_controller.deadline: from the state stamps and its own monotonic clock), as the driver
+does not apply it. The node is named ``segment_controller_<segment>``
 unless remapped (``-r __node:=...``), so config/nodes.yaml's per-node keys apply to
 ``ros2 run segment_controller segment_controller --ros-args -p segment:=3``.
 Run: ``python -m segment_controller.ros.controller_node --ros-args -p segment:=3
@@ -30,8 +34,9 @@ from __future__ import annotations
 
 import hmac
 import os
-from dataclasses import dataclass
 import sys
+import time
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -67,6 +72,7 @@ from arm_interface.ros_params import (
 )
 from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader
 from reference_gen.scenarios import SegmentReference
+from segment_controller.deadline import DeadlineMonitor
 from segment_controller.estimation import EstimatorSettings, SegmentEstimator
 from segment_controller.law import LawOptions, SegmentController
 from segment_controller.ros import declare_gain_parameters
@@ -98,9 +104,22 @@ class _Trajectory:
         self.area = 1.0 / np.linalg.norm(strain[:, :, :3], axis=2)
         if not (np.isfinite(self.area).all() and (self.area > 0.0).all()):
             raise WireError("reference strain has a zero stretch |v| (no area A/A0 = 1/|v|)")
+        for window in (self.strain, self.rate, self.accel, self.area):
+            window.setflags(write=False)  # its samples are views the law may keep, not copy
         self._samples: dict[int, SegmentReference] = {}
+        # sample times as Python ints; on a uniform grid (the reference node's) index() is
+        # arithmetic, not a search (it runs twice per state)
+        self._times = [int(x) for x in self.t_ns]
+        steps = np.diff(self.t_ns)
+        self._step_ns = int(steps[0]) if steps.size and steps[0] > 0 and (steps == steps[0]).all() \
+            else 0
 
     def index(self, t_ns: int) -> int | None:
+        if self._step_ns:
+            i = (t_ns - self._times[0] + self._step_ns // 2) // self._step_ns
+            if 0 <= i < len(self._times) and abs(self._times[i] - t_ns) <= STAMP_TOLERANCE_NS:
+                return i
+            return None
         i = int(np.searchsorted(self.t_ns, t_ns - STAMP_TOLERANCE_NS))
         if i < self.t_ns.size and abs(int(self.t_ns[i]) - t_ns) <= STAMP_TOLERANCE_NS:
             return i
@@ -116,7 +135,7 @@ class _Trajectory:
             if len(self._samples) > 4:
                 self._samples.clear()
             ref = self._samples[i] = SegmentReference._trusted(
-                int(self.t_ns[i]) / 1e9, self.nodes, self.strain[i], self.rate[i],
+                self._times[i] / 1e9, self.nodes, self.strain[i], self.rate[i],
                 self.accel[i], self.area[i])
         return ref
 
@@ -182,6 +201,10 @@ class SegmentControllerNode(Node):
         self.controller = SegmentController(arm.segment(self.segment_index), gains, "sampled",
                                             reference_rate, options=self._declare_law_options())
         self.estimator = self._declare_estimator(arm.segment(self.segment_index))
+        deadline = declare_typed(self, "answer_deadline_s", 0.0, "a number >= 0 (s)")
+        if not deadline >= 0.0:
+            raise ParameterError("answer_deadline_s", f"expected a number >= 0 (s), got {deadline}")
+        self.deadline = DeadlineMonitor(deadline) if deadline > 0.0 else None
         del arm
         self.nodes = tuple(self.controller.nodes)
         ns, k = self.params.namespace, self.segment_index
@@ -298,6 +321,8 @@ class SegmentControllerNode(Node):
         self.controller.reset(reference)
         if self.estimator is not None:
             self.estimator.reset()  # its filter state belongs to the samples before the gap
+        if self.deadline is not None:
+            self.deadline.reset()
 
     def _on_state_bytes(self, data: bytes) -> None:
         """A state's bytes: the expected full layout (every node, with rates) is read from numpy
@@ -333,6 +358,19 @@ class SegmentControllerNode(Node):
             return
         self._answer(t_ns, strain, rate.copy(), None)
 
+    def _late(self, t: float, taken_up: float) -> bool:
+        """Whether the answer to the state stamped t (s), taken up at ``taken_up`` (monotonic
+        s), goes out late (DeadlineMonitor); says so, throttled."""
+        late = self.deadline.is_late(t, taken_up)
+        if late:
+            self.get_logger().warning(
+                f"answer to t = {t:.6f} s goes out late (the state taken up "
+                f"{1e3 * self.deadline.delay_s:.1f} ms behind its rhythm, due within "
+                f"{1e3 * self.deadline.deadline_s:.1f} ms): integral frozen for this sample "
+                f"({self.deadline.late} late so far)",
+                throttle_duration_sec=1.0)
+        return late
+
     def _untagged_state(self, t_ns: int) -> None:
         self.rejected_states += 1
         self.get_logger().warning(f"dropped a state at t = {t_ns / 1e9:.6f} s not tagged by "
@@ -367,6 +405,7 @@ class SegmentControllerNode(Node):
         """Run the law on the state stamped ``t_ns`` (ns): strain and rate (n, 6) of every
         node, or the estimator's ``measurement`` (None: a gap); publish the command."""
         t = t_ns / 1e9
+        taken_up = time.monotonic()
         now = self._lookup(t_ns)
         nxt = None
         dt_ns = wire.seconds_to_nanoseconds(self.controller.segment.dt)
@@ -385,14 +424,15 @@ class SegmentControllerNode(Node):
         try:
             if self.last_stamp_ns is None or abs(t_ns - self.last_stamp_ns - dt_ns) > STAMP_TOLERANCE_NS:
                 self._restart_law(now, t_ns)
+            in_time = self.deadline is None or not self._late(t, taken_up)
             if self.estimator is None:
-                actuation = self.controller.command(strain, rate, now, nxt)
+                actuation = self.controller.command(strain, rate, now, nxt, integrate=in_time)
             else:
                 x, xt = self.estimator.update(measurement, now.strain,
                                               self.controller.law_rate(now))
                 # a gap is answered from the prediction, the integral frozen (anti-windup)
                 actuation = self.controller.command(x, xt, now, nxt,
-                                                    integrate=measurement is not None)
+                                                    integrate=in_time and measurement is not None)
         except ValueError as exc:
             self.get_logger().error(f"law failed at t = {t:.6f} s: {exc}")
             return
