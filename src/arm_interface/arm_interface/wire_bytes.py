@@ -130,7 +130,9 @@ class TagCheck:
 
     def __init__(self, keys: dict[int, bytes]) -> None:
         self.keys = dict(keys)
-        self._last: dict[tuple[int, str], tuple[cdr.NamesMatcher, bytes]] = {}
+        #: per (segment, kind): the last layout's names matcher, names bytes and reader
+        self._last: dict[tuple[int, str],
+                         tuple[cdr.NamesMatcher, bytes, cdr.FixedLayoutReader]] = {}
 
     def authentic(self, k: int, kind: str, data: bytes) -> bool:
         """Whether ``data`` (JointState bytes on segment ``k``'s ``kind`` topic, "state" or
@@ -139,16 +141,24 @@ class TagCheck:
         if key is None:
             return False
         last = self._last.get((k, kind))
-        try:
-            view = cdr.decode_joint_state(data, None if last is None else last[0])
-        except cdr.CdrError:
-            return False
-        if view.names_matched:
+        view = None if last is None else last[2].read(data)
+        if view is not None:
             names = last[1]
         else:
-            parsed = view.names()
-            names = "\n".join(parsed).encode()
-            self._last[(k, kind)] = (cdr.NamesMatcher(parsed), names)
-        values = (view.position.tobytes() + view.velocity.tobytes() if kind == "state"
-                  else view.effort.tobytes())
-        return command_auth.verify_bytes(key, view.stamp_ns, names, values, view.frame_id)
+            try:
+                view = cdr.decode_joint_state(data, None if last is None else last[0])
+            except cdr.CdrError:
+                return False
+            if view.names_matched:
+                names = last[1]
+            else:
+                parsed = view.names()
+                names = "\n".join(parsed).encode()
+                encoder = cdr.JointStateEncoder(parsed, view.position.size, view.velocity.size,
+                                                view.effort.size, len(view.frame_id.encode()))
+                self._last[(k, kind)] = (cdr.NamesMatcher(parsed), names,
+                                         cdr.FixedLayoutReader(encoder))
+        parts = ((view.position.data, view.velocity.data) if kind == "state"
+                 else (view.effort.data,))
+        return hmac.compare_digest(command_auth.tag_parts(key, view.stamp_ns, names, parts),
+                                   view.frame_id)

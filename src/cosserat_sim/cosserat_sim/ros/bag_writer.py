@@ -258,7 +258,10 @@ def _write_metadata(bag_dir: Path, mcap_name: str, topics: Iterable[_Topic], sta
         "custom_data": None,
         "ros_distro": "jazzy",
     }
-    text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+    # libyaml's dumper when PyYAML has it (the same text, a third of the time: the recorder
+    # rewrites this every second of a run)
+    text = yaml.dump({"rosbag2_bagfile_information": info}, sort_keys=False,
+                     Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper))
     tmp = bag_dir / "metadata.yaml.tmp"
     tmp.write_text(text)
     os.replace(tmp, bag_dir / "metadata.yaml")
@@ -361,7 +364,8 @@ class BagWriter:
                 raise BagError(f"topic {topic} was not added to the bag")
             log_time_ns = int(log_time_ns)
             self._writer.add_message(
-                channel_id=t.channel_id, log_time=log_time_ns, data=bytes(data),
+                channel_id=t.channel_id, log_time=log_time_ns,
+                data=data if isinstance(data, bytes) else bytes(data),
                 publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
                 sequence=t.count,
             )

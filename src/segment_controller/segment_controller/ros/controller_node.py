@@ -70,7 +70,7 @@ from arm_interface.ros_params import (
     make_executor,
     spin_until,
 )
-from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader
+from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader, all_finite
 from reference_gen.scenarios import SegmentReference
 from segment_controller.deadline import DeadlineMonitor
 from segment_controller.estimation import EstimatorSettings, SegmentEstimator
@@ -352,11 +352,11 @@ class SegmentControllerNode(Node):
         if t_ns == self.last_stamp_ns:
             return  # a repeat: answered already
         self.driver.arm()
-        rate = view.velocity.reshape(-1, 6)
-        if not (np.isfinite(strain).all() and np.isfinite(rate).all()):
+        rate = view.velocity.reshape(-1, 6)  # read-only, on the bytes: the law keeps no rate
+        if not all_finite(strain, rate):
             self.get_logger().error(f"rejected state at t = {t_ns / 1e9:.6f} s: NaN or Inf")
             return
-        self._answer(t_ns, strain, rate.copy(), None)
+        self._answer(t_ns, strain, rate, None)
 
     def _late(self, t: float, taken_up: float) -> bool:
         """Whether the answer to the state stamped t (s), taken up at ``taken_up`` (monotonic
