@@ -64,6 +64,13 @@ def _processes(domain_id: int, module: str = "") -> list[int]:
     return found
 
 
+def _stop_for(pid: int, seconds: float) -> None:
+    """SIGSTOP the process, and SIGCONT it ``seconds`` later."""
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(seconds)
+    os.kill(pid, signal.SIGCONT)
+
+
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
@@ -195,10 +202,8 @@ def test_recorder_stalled_for_1s_loses_nothing(tmp_path, ros_domain_id):
     try:
         run.wait_step(30)
         (recorder,) = _processes(ros_domain_id, "recorder_node")
-        os.kill(recorder, signal.SIGSTOP)
         stopped_at = run.step
-        time.sleep(1.0)
-        os.kill(recorder, signal.SIGCONT)
+        _stop_for(recorder, 1.0)
         code = run.wait(timeout=300)
     finally:
         run.cleanup()
@@ -225,9 +230,7 @@ def test_stalled_controller_in_real_time_freezes_its_integral_on_its_late_answer
         run.wait_step(25)
         (controller,) = [p for p in _processes(ros_domain_id, "controller_node")
                          if b"segment:=3" in Path(f"/proc/{p}/cmdline").read_bytes()]
-        os.kill(controller, signal.SIGSTOP)
-        time.sleep(0.45)
-        os.kill(controller, signal.SIGCONT)
+        _stop_for(controller, 0.45)
         code = run.wait(timeout=120)
     finally:
         run.cleanup()
