@@ -88,3 +88,31 @@ def test_a_failing_node_makes_the_launch_return_1(tmp_path, ament_prefix, ros_do
                                                     arm="no_such_preset"))
     assert service.run() == 1  # refused while resolving the scenario: no process started
     assert not (tmp_path / "bag2").exists()
+
+
+def test_real_time_gives_the_controllers_their_answer_deadline(tmp_path, ament_prefix,
+                                                               ros_domain_id):
+    """mode:=realtime: every controller is told that an answer is due one sample period (the
+    hydrogel's dt = 0.1 s) after its state (segment_controller.deadline), as soft-arm launch
+    does; the run is paced and returns 0. In a process of its own, whose output is read whole
+    (launch's screen handlers outlive one test's capture)."""
+    import subprocess
+
+    script = ("import sys, launch\n"
+              "from launch.actions import IncludeLaunchDescription\n"
+              "from launch.launch_description_sources import PythonLaunchDescriptionSource\n"
+              "args = {'duration': '0.5', 'output': sys.argv[2], 'mode': 'realtime'}\n"
+              "ld = launch.LaunchDescription([IncludeLaunchDescription(\n"
+              "    PythonLaunchDescriptionSource(sys.argv[1]), launch_arguments=args.items())])\n"
+              "service = launch.LaunchService(argv=[])\n"
+              "service.include_launch_description(ld)\n"
+              "sys.exit(service.run())\n")
+    proc = subprocess.run([sys.executable, "-c", script, str(LAUNCH_FILE), str(tmp_path / "bag")],
+                          env=dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id),
+                                   ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"),
+                          capture_output=True, text=True, timeout=300)
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 0, text[-3000:]
+    told = {k for k in range(1, 9) for line in text.splitlines()
+            if f"segment {k}: nodes" in line and "answers due within 100 ms (real time)" in line}
+    assert told == set(range(1, 9)), text[-3000:]

@@ -224,10 +224,10 @@ def test_stalled_controller_in_real_time_freezes_its_integral_on_its_late_answer
     meanwhile are answered after their deadline (the driver has stepped on with zero actuation);
     the controller tells so from the stamps and its own clock (segment_controller.deadline)
     and does not integrate those samples; the run completes."""
-    run = Launch(ros_domain_id, tmp_path / "run", "--mode", "realtime", "--duration", "8",
+    run = Launch(ros_domain_id, tmp_path / "run", "--mode", "realtime", "--duration", "5",
                  "--no-report")
     try:
-        run.wait_step(25)
+        run.wait_step(20)
         (controller,) = [p for p in _processes(ros_domain_id, "controller_node")
                          if b"segment:=3" in Path(f"/proc/{p}/cmdline").read_bytes()]
         _stop_for(controller, 0.45)

@@ -94,8 +94,9 @@ def _resolved(context) -> dict:
              for name in ("scenario", "arm", "duration")}
     p = RunParameters(arm=value["arm"], scenario=value["scenario"])
     duration = float(value["duration"])
-    return {"duration": duration if duration > 0.0 else float(run_scenario(p).duration),
-            "tip_radius": scenario_tip_radius(p)}
+    scenario = run_scenario(p)
+    return {"duration": duration if duration > 0.0 else float(scenario.duration),
+            "tip_radius": scenario_tip_radius(p), "dt": float(scenario.arm.dt)}
 
 
 def _keys(context) -> dict[str, dict[str, str]]:
@@ -134,11 +135,14 @@ def _nodes(context):
                      parameters=[params, {**shared, "scenario": scenario,
                                           "duration": resolved["duration"], "horizon_s": 0.0,
                                           "use_sim_time": False}])  # the whole run at start-up
+    # real time: an answer is due one sample period after its state (segment_controller.deadline)
+    deadline = ({"answer_deadline_s": resolved["dt"]}
+                if LaunchConfiguration("mode").perform(context) == "realtime" else {})
     controllers = [
         Node(package="segment_controller", executable="segment_controller",
              name=f"segment_controller_{k}", namespace=NAMESPACE, output="screen",
              additional_env=keys.get(f"segment_controller_{k}"),
-             parameters=[params, {**shared, "segment": k, "gains": gains,
+             parameters=[params, {**shared, "segment": k, "gains": gains, **deadline,
                                   "use_sim_time": False}])  # keyed on state stamps
         for k in range(1, N_SEGMENTS + 1)
     ]

@@ -229,7 +229,10 @@ class SegmentControllerNode(Node):
         self.rejected_states = 0
         self.no_reference_said = False
         self.driver = DriverWatch(self, wire.state_topic(k, ns), ns)
-        self.get_logger().info(f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}")
+        self.get_logger().info(
+            f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}"
+            + ("" if self.deadline is None else
+               f", answers due within {1e3 * self.deadline.deadline_s:g} ms (real time)"))
 
     def _declare_law_options(self) -> LawOptions | None:
         """What the controller knows of its actuators and whether it adapts its feedforward
