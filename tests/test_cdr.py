@@ -97,6 +97,42 @@ def test_decode_reads_rclpy_bytes(case):
         assert np.array_equal(other.velocity, vel)
 
 
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_fixed_layout_reader_reads_its_layout_exactly_and_nothing_else(case):
+    """The hot path's parse-free reader: its own layout's bytes read as decode_joint_state
+    reads them; rclpy's bytes of the same layout too, or None when rclpy left garbage in the
+    padding (never a wrong view); any other names, lengths or frame_id length: None."""
+    names, n_pos, n_vel, n_eff, frame_id = CASES[case]
+    rng = np.random.default_rng(9)
+    pos, vel, eff = rng.normal(size=n_pos), rng.normal(size=n_vel), rng.normal(size=n_eff)
+    enc = cdr.JointStateEncoder(names, n_pos, n_vel, n_eff, frame_id_length=len(frame_id))
+    reader = cdr.FixedLayoutReader(enc)
+
+    def same(view, data):
+        ref = cdr.decode_joint_state(data)
+        return (view.names_matched and (view.sec, view.nanosec, view.frame_id)
+                == (ref.sec, ref.nanosec, ref.frame_id) and view.names_raw == enc.names_matcher.block
+                and all(np.array_equal(getattr(view, a), getattr(ref, a))
+                        for a in ("position", "velocity", "effort")))
+
+    data = enc.encode(-3, 999_999_999, pos, vel, eff, frame_id=frame_id)
+    assert same(reader.read(data), data)
+    theirs = rclpy_serialization.serialize_message(
+        _joint_state(names, pos, vel, eff, sec=7, nanosec=8, frame_id=frame_id))
+    view = reader.read(theirs)
+    assert view is None or same(view, theirs)
+    longer = enc.encode(1, 2, pos, vel, eff, frame_id=frame_id) + b"\x00" * 8
+    assert reader.read(longer) is None
+    others = [_joint_state(names + ["extra"], pos, vel, eff, frame_id=frame_id),
+              _joint_state(names, list(pos) + [1.0], vel, eff, frame_id=frame_id),
+              _joint_state(names, pos, vel, eff, frame_id=frame_id + "x")]
+    if names:
+        others.append(_joint_state(names[:-1] + [names[-1][:-1] + "#"], pos, vel, eff,
+                                   frame_id=frame_id))
+    for msg in others:
+        assert reader.read(serialize_exact(msg)) is None
+
+
 def test_decode_refuses_malformed_bytes_with_a_reason():
     data = cdr.JointStateEncoder(CASES["state"][0], 60, 60, 0).encode(1, 2, np.zeros(60),
                                                                         np.zeros(60))
