@@ -125,20 +125,20 @@ class JointStateEncoder:
         b = _Builder()
         b.uint32(0)  # stamp.sec (int32)
         b.uint32(0)  # stamp.nanosec
-        self._frame_at = b.string("\x00" * self.frame_id_length) + 4
-        self.frame_at = self._frame_at  #: offset of the frame_id's first character
+        #: offset of the frame_id's first character
+        self.frame_at = b.string("\x00" * self.frame_id_length) + 4
         b.align(4)
         self.names_matcher = NamesMatcher(self.names)
         at = len(b.buf)
         b.buf += self.names_matcher.block
         b.padding.extend(at + i for i in np.flatnonzero(self.names_matcher._mask == 0))
-        self._array_at = tuple(b.doubles(n) for n in self.lengths)
-        self.array_at = self._array_at  #: offsets of the first position/velocity/effort value
+        #: offsets of the first position/velocity/effort value
+        self.array_at = tuple(b.doubles(n) for n in self.lengths)
         self.template = bytes(b.buf)
         self.padding = np.array(b.padding, dtype=np.int64)  #: offsets of padding bytes
         self._buf = bytearray(self.template)
         self._views = tuple(np.frombuffer(self._buf, dtype="<f8", count=n, offset=at)
-                            if n else None for n, at in zip(self.lengths, self._array_at))
+                            if n else None for n, at in zip(self.lengths, self.array_at))
         self.size = len(self._buf)
 
     def encode(self, sec: int, nanosec: int, position=None, velocity=None, effort=None,
@@ -150,7 +150,7 @@ class JointStateEncoder:
             if len(raw) != self.frame_id_length:
                 raise CdrError(f"frame_id of {len(raw)} bytes, the encoder holds "
                                f"{self.frame_id_length}")
-            buf[self._frame_at:self._frame_at + self.frame_id_length] = raw
+            buf[self.frame_at:self.frame_at + self.frame_id_length] = raw
         elif frame_id:
             raise CdrError("this encoder has no frame_id")
         for view, values, n in zip(self._views, (position, velocity, effort), self.lengths):

@@ -65,10 +65,10 @@ def verify(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes, text:
     return hmac.compare_digest(tag(key, stamp_ns, names, values), str(text))
 
 
-def verify_bytes(key: bytes, stamp_ns: int, names_bytes: bytes, values: bytes,
-                 text: str) -> bool:
-    """``verify`` with the names already joined and encoded."""
-    return hmac.compare_digest(tag_bytes(key, stamp_ns, names_bytes, values), str(text))
+def verify_parts(key: bytes, stamp_ns: int, names_bytes: bytes, parts, text: str) -> bool:
+    """``verify`` with the names already joined and encoded and the values as ``tag_parts``
+    takes them (buffers, not copied)."""
+    return hmac.compare_digest(tag_parts(key, stamp_ns, names_bytes, parts), str(text))
 
 
 def reference_tag(key: bytes, times_ns, names: Sequence[str], strain, rate=None,

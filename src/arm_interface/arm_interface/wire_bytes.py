@@ -10,7 +10,6 @@ takes ``ros_wire``'s general path, which names what is wrong.
 """
 from __future__ import annotations
 
-import hmac
 import math
 from typing import Sequence
 
@@ -24,6 +23,13 @@ TAG_LENGTH = len(command_auth.PREFIX) + 64
 
 def _split(t_ns: int) -> tuple[int, int]:
     return wire.split_nanoseconds(int(t_ns))
+
+
+def _value_parts(view: cdr.JointStateView, kind: str) -> tuple:
+    """The buffers a state's ("state": position, velocity) or command's ("command": effort)
+    tag covers, as views on the received bytes."""
+    return ((view.position.data, view.velocity.data) if kind == "state"
+            else (view.effort.data,))
 
 
 def all_finite(*arrays: np.ndarray) -> bool:
@@ -117,10 +123,8 @@ class SegmentReader:
 
     def tagged_by(self, key: bytes, view: cdr.JointStateView) -> bool:
         """Whether the view's frame_id is its tag under ``key`` (the values' bytes as sent)."""
-        parts = ((view.position.data, view.velocity.data) if self.kind == "state"
-                 else (view.effort.data,))
-        return hmac.compare_digest(
-            command_auth.tag_parts(key, view.stamp_ns, self.names_bytes, parts), view.frame_id)
+        return command_auth.verify_parts(key, view.stamp_ns, self.names_bytes,
+                                         _value_parts(view, self.kind), view.frame_id)
 
 
 class TagCheck:
@@ -158,7 +162,5 @@ class TagCheck:
                                                 view.effort.size, len(view.frame_id.encode()))
                 self._last[(k, kind)] = (cdr.NamesMatcher(parsed), names,
                                          cdr.FixedLayoutReader(encoder))
-        parts = ((view.position.data, view.velocity.data) if kind == "state"
-                 else (view.effort.data,))
-        return hmac.compare_digest(command_auth.tag_parts(key, view.stamp_ns, names, parts),
-                                   view.frame_id)
+        return command_auth.verify_parts(key, view.stamp_ns, names, _value_parts(view, kind),
+                                         view.frame_id)
