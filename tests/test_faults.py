@@ -63,7 +63,7 @@ class System:
     is ended by its PID."""
 
     def __init__(self, tmp: Path, domain_id: int, duration: float, sim_params: dict | None = None,
-                 extra: list[tuple[str, list[str]]] | None = None):
+                 extra: list[tuple[str, list[str]]] | None = None, without: tuple[str, ...] = ()):
         from soft_arm.launcher import LaunchSettings, node_commands
 
         self.tmp = tmp
@@ -78,7 +78,8 @@ class System:
         self.step = 0
         self.sim_lines: list[str] = []
         for name, argv in list(self.commands.items())[:-1] + list(extra or []):
-            self.start(name, argv)
+            if name not in without:
+                self.start(name, argv)
         self.start("simulator", self.commands["simulator"])
 
     def start(self, name: str, argv: list[str]) -> subprocess.Popen:
@@ -427,15 +428,17 @@ def test_command_beyond_limit_is_clamped(tmp_path, ros_domain_id, clean_in_proce
 
 
 def test_huge_commands_are_clamped_by_the_default_limits(tmp_path, ros_domain_id):
-    """No max_force/max_moment given: the arm's default limits clamp efforts of 1e6 (without a
-    run key the rogue's answers can win the race to segment 2). The solver never sees 1e6: no
+    """No max_force/max_moment given: the arm's default limits clamp efforts of 1e6 (no run key,
+    and the rogue is segment 2's only controller: its real one is not started, so every command
+    segment 2 gets is 1e6; racing the real controller, the rogue stopped winning once the
+    controllers got faster). The solver never sees 1e6: no
     NaN is ever published, and the run either copes or stops with a clear solver error naming
     the step (the limits are physical, not what the solver can take: every component of a
     segment at its limit at once can stall it; with a run key such commands never get in)."""
     rogue = [PYTHON, str(Path(__file__).resolve()), "--rogue", "2:huge"]
-    wait = [f"segment_controller_{k}" for k in range(1, 9)] + ["recorder", "rogue"]
+    wait = [f"segment_controller_{k}" for k in range(1, 9) if k != 2] + ["recorder", "rogue"]
     system = System(tmp_path, ros_domain_id, 2.0, extra=[("rogue", rogue)],
-                    sim_params={"wait_for_subscribers": wait})
+                    sim_params={"wait_for_subscribers": wait}, without=("segment_controller_2",))
     try:
         code = system.wait_simulator(timeout=150)
     finally:
