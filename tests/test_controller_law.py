@@ -419,3 +419,41 @@ def test_integrate_false_freezes_the_integral():
     ctl, _ = _scenario_commands(LawOptions(), steps=10, integrate=lambda i: i < 4)
     ref, _ = _scenario_commands(LawOptions(), steps=4)
     np.testing.assert_array_equal(ctl.error_integral, ref.error_integral)
+
+
+def test_the_feedback_scale_softens_p_v_and_the_integrals_increments_without_a_bump():
+    from segment_controller.law import LawOptions
+
+    arm = hydrogel()
+    seg = arm.segment(5)
+    scenario = get_scenario("bending", arm)
+    nodes = np.asarray(seg.nodes)
+    now, nxt = scenario.reference(0.0, nodes), scenario.reference(arm.dt, nodes)
+    x, xt = now.strain - 0.05, np.full((len(nodes), 6), 0.2)
+    g = np.array([1.0, 1.0, 1.0, 0.25, 0.5, 0.5])
+
+    def first_command(scale):
+        ctl = SegmentController(seg, ControlGains(i1=1.0, i2=1.0), "sampled",
+                                options=LawOptions(max_force=1e9))  # the general path
+        zero = SegmentController(seg, ControlGains(p1=0, v1=0, p2=0, v2=0), "sampled",
+                                 options=LawOptions(max_force=1e9))
+        ctl.set_feedback_scale(scale)
+        return (ctl.command(x, xt, now, nxt, integrate=False)
+                - zero.command(x, xt, now, nxt, integrate=False)), ctl
+
+    full, _ = first_command(np.ones(6))
+    soft, ctl = first_command(g)
+    np.testing.assert_allclose(soft, full * g, rtol=1e-12, atol=1e-18)  # feedback only
+    plain = SegmentController(seg, ControlGains(i1=1.0, i2=1.0), "sampled")
+    plain.set_feedback_scale(g)
+    np.testing.assert_allclose(plain.command(x, xt, now, nxt, integrate=False),
+                               ctl.command(x, xt, now, nxt, integrate=False), rtol=1e-12)
+    # the integral's increments carry g; what it holds does not jump when g changes
+    ctl.command(x, xt, now, nxt)
+    np.testing.assert_allclose(ctl.error_integral, arm.dt * g * (now.strain - x), rtol=1e-12)
+    held = ctl.error_integral
+    ctl.set_feedback_scale(np.ones(6))
+    np.testing.assert_array_equal(ctl.error_integral, held)
+    for bad in (np.zeros(6), np.full(6, 1.5), np.ones(5), [np.nan] * 6):
+        with pytest.raises(ValueError, match="feedback scale"):
+            ctl.set_feedback_scale(bad)

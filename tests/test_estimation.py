@@ -140,3 +140,41 @@ def test_in_the_loop_a_controller_depends_only_on_its_own_segments_measurement()
     others = np.setdiff1d(np.arange(1, ARM.n_nodes + 1), rows3)
     np.testing.assert_array_equal(commands[0][others], commands[1][others])
     assert not np.allclose(commands[0][rows3], commands[1][rows3])
+
+
+def test_the_noise_level_is_measured_and_softens_only_the_curvature_feedback():
+    """White noise of sigma on every node: the second difference gives the noise after the
+    spatial projection (a line over 10 nodes: sigma sqrt(mean of the hat matrix's diagonal) =
+    sigma sqrt(2/10)) as a share of the reference range; a smooth error gives nothing."""
+    rng = np.random.default_rng(3)
+    settings = EstimatorSettings(noise_memory=200.0)
+    noisy, clean = SegmentEstimator(SEG, settings), SegmentEstimator(SEG, settings)
+    ranges = []
+    for est in (noisy, clean):
+        est.widen_reference_range(np.stack([_reference(t)[0] for t in np.arange(0, 2.1, 0.01)]))
+    sigma = 25.0  # 1.1 % of the u range after the projection
+    for i in range(2000):
+        t = i * SEG.dt
+        x, xt = _reference(t)
+        slow_error = 3.0 * np.sin(0.2 * t)
+        noisy.update(_measure(t, x - slow_error + sigma * rng.standard_normal(x.shape)), x, xt)
+        clean.update(_measure(t, x - slow_error), x, xt)
+        ranges.append(x)
+    u_range = np.ptp(np.array(ranges)[..., 3:], axis=(0, 1))
+    expected = sigma * np.sqrt(2 / 10) / u_range
+    np.testing.assert_allclose(noisy.noise_share[3:], expected, rtol=0.1)
+    assert np.all(clean.noise_share[3:] < 1e-3 * expected)
+    share0 = settings.curvature_noise_share
+    np.testing.assert_allclose(noisy.feedback_scale[3:],
+                               1 / (1 + (noisy.noise_share[3:] / share0) ** 2))
+    assert np.all(noisy.feedback_scale[3:] < 0.5)
+    np.testing.assert_array_equal(noisy.feedback_scale[:3], 1.0)  # v: no range, no softening
+    np.testing.assert_allclose(clean.feedback_scale, 1.0, atol=1e-6)
+    level = noisy.noise_share
+    noisy.reset()  # a gap: the filter restarts, the sensors' noise level stays
+    np.testing.assert_array_equal(noisy.noise_share, level)
+    off = SegmentEstimator(SEG, EstimatorSettings(curvature_noise_share=0.0))
+    for i in range(50):
+        x, xt = _reference(i * SEG.dt)
+        off.update(_measure(i * SEG.dt, x + sigma * rng.standard_normal(x.shape)), x, xt)
+    np.testing.assert_array_equal(off.feedback_scale, 1.0)

@@ -52,3 +52,24 @@ def test_a_tiny_table_is_written(tmp_path):
 def test_unknown_names_are_refused(tmp_path):
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path), "--cases", "nominal,bogus"])
+
+
+def test_a_failed_step_is_retried_in_its_own_scheme_first():
+    """Shear on a plant 30 % softer: the step to t = 2.2 s fails from the quadratic warm start.
+    Its backward-Euler sub-steps (the last resort) put about twice the reference's shear into
+    the arm (|xbar - x| 5.3 at one node, NRMSE 9.4 %); the same BDF-alpha step from a linear warm
+    start converges and tracks."""
+    from soft_arm.experiment import ClosedLoop
+
+    loop = ClosedLoop(case_settings("shear", "E_x0.7", duration=2.4))
+    worst, retried = 0.0, 0
+    while loop.step_index < loop.n_steps:
+        report = loop.step()
+        retried += report.retries > 0
+        t = loop.time_of(loop.step_index)
+        if t > 2.05:
+            error = loop.whole_reference(t)[1:, :2] - loop.sim.strains[1:, :2]
+            worst = max(worst, float(np.abs(error).max()))
+    print(f"\n[shear E x0.7 to 2.4 s] {retried} retried steps, max |vbar - v| after 2 s {worst:.3f}")
+    assert retried >= 1  # the case still exercises the retry
+    assert worst < 0.2

@@ -60,7 +60,8 @@ def test_impossible_load_exhausts_retries_and_raises():
     err = info.value
     print(f"\n[typed failure, huge load] {err}")
     assert err.step == 1
-    assert err.retries >= 4  # fresh-Jacobian LM, then sub-steps dt/2, dt/4, dt/8
+    # fresh-Jacobian LM from a linear and from the last warm start, then sub-steps dt/2, dt/4, dt/8
+    assert err.retries >= 5
     assert err.residual > 1.0 and err.iterations > 0
     assert f"iterations = {err.iterations}" in str(err)
     assert sim.step_index == 0 and sim.time == 0.0
@@ -90,9 +91,10 @@ def test_step_retry_recovers_when_iterations_run_out():
     assert rep_ref.retries == 0
     assert rep.status is SolveStatus.CONVERGED and rep.retries >= 1
     assert rep.residual <= starved.tolerance
-    # a same-dt retry reaches the same solution; a sub-stepped one a nearby one
+    # a same-dt retry (the first two: the same scheme) reaches the same solution
+    assert rep.retries <= 2
     dev = np.abs(starved.positions - reference.positions).max() / arm.length
-    assert dev < (1e-8 if rep.retries == 1 else 0.05)
+    assert dev < 1e-8
 
 
 def inextensible_elastica_tip(load: float) -> tuple[float, float]:

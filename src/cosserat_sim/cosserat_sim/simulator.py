@@ -294,7 +294,8 @@ class RodSimulator:
 
     def step(self) -> StepReport:
         """Advance one dt. Retries (fresh Jacobian with LM and max(3 max_iterations, 50)
-        iterations, then backward-Euler sub-steps dt/2, dt/4, dt/8) before raising SolverError."""
+        iterations, from a linear warm start and then from the last base wrench, then
+        backward-Euler sub-steps dt/2, dt/4, dt/8) before raising SolverError."""
         status, it, sweeps, res = self._run(self._coef, self.max_iterations, self.extrapolate)
         retries = 0
         if status != K.CONVERGED:
@@ -327,11 +328,17 @@ class RodSimulator:
                               reason=f"non-finite input ({bad}); not retried",
                               status=SolveStatus(status), retries=0)
         total_sweeps = sweeps
-        retries = 1
-        status, it, sweeps, res = self._run(self._coef, self._retry_iterations, 0)
-        total_sweeps += sweeps
-        if status == K.CONVERGED:
-            return status, it, total_sweeps, res, retries
+        retries = 0
+        # the same scheme from the other warm starts first: the sub-steps below are backward
+        # Euler, whose damping rate is not the BDF-alpha rate a controller feeds forward (shear
+        # on a plant with 0.7 E: where a linear warm start converges, the sub-steps answered with
+        # twice the reference's shear; tests/test_robustness.py)
+        for warm_start in range(min(self.extrapolate, 1), -1, -1):
+            retries += 1
+            status, it, sweeps, res = self._run(self._coef, self._retry_iterations, warm_start)
+            total_sweeps += sweeps
+            if status == K.CONVERGED:
+                return status, it, total_sweeps, res, retries
         saved = self.snapshot()
         for n_sub in _SUBSTEP_RETRIES:
             retries += 1

@@ -78,6 +78,12 @@ class FeedforwardAdaptation:
         self.adaptation_times = np.full(6, self._adaptation_time)  #: T_eff (6,), s, as used
         self.updates = 0  #: samples adapted on
 
+    def set_loop(self, proportional: np.ndarray, integral: np.ndarray) -> None:
+        """The law's p and i (1/s) per component (6,) from now on (its feedback was rescaled)."""
+        self._loop = 1.0 + np.asarray(proportional, dtype=float) + np.asarray(
+            integral, dtype=float) * self._dt
+        self._integral_gain = np.asarray(integral, dtype=float)
+
     def reset(self) -> None:
         """Forget the learned scale and the regressor filter."""
         self.scale[:] = 0.0

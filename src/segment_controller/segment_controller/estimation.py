@@ -20,6 +20,16 @@ which is small and slow when the law tracks, is filtered. Per sample t_i:
 3. *Dropped sample* (``None``): predict only, e += dt e_t.
 4. *Rates*: the filter's e_t gives x_t = xbar_t - e_t whether or not the driver sends rates
    (``use_measured_rates`` takes the driver's rates instead when they come).
+5. *Noise level*: the second difference of the measured error over three consecutive samples,
+   z_i - 2 z_(i-1) + z_(i-2), whose mean square is 6 sigma^2 for white noise of sigma and
+   e_tt^2 dt^4 (nothing, at dt = 0.1 s on a smooth error) for the error itself: RMS over the
+   nodes, in a fading mean over ``noise_memory``, as a share of the segment's own reference
+   range per component (the running max - min of xbar over its nodes; a component without range
+   takes the largest of its kind).
+   It sets :attr:`SegmentEstimator.feedback_scale`, g = 1 / (1 + (share / s_0)^2) on u with
+   s_0 = ``curvature_noise_share``: the curvature feedback passes the low-frequency part of the
+   noise into the strain (torsion with 3 % noise: tip 1.55 deg at g = 1), so it is softened by
+   as much as the sensors are noisy and not at all with clean sensors.
 
 Returns x = xbar - e (n, 6) and x_t = xbar_t - e_t (n, 6) for the law.
 """
@@ -54,13 +64,19 @@ class EstimatorSettings:
     spatial_terms: int = 2
     #: use the driver's strain rates when it sends them (else the filter's own rate)
     use_measured_rates: bool = False
+    #: memory (s) of the running noise level (module docstring, 5.)
+    noise_memory: float = 10.0
+    #: the noise level s_0 (noise RMS as a share of the segment's own reference range) at
+    #: which the curvature feedback gains p2, v2, i2 are halved: g = 1 / (1 + (share / s_0)^2)
+    #: (0: never softened)
+    curvature_noise_share: float = 0.008
 
     def __post_init__(self) -> None:
         for name in ("filter_time_constant", "curvature_filter_time_constant",
-                     "bandwidth_memory"):
+                     "bandwidth_memory", "noise_memory", "curvature_noise_share"):
             tf = float(getattr(self, name))
             if not (math.isfinite(tf) and tf >= 0.0):
-                raise ValueError(f"EstimatorSettings.{name} must be finite and >= 0 s, got {tf}")
+                raise ValueError(f"EstimatorSettings.{name} must be finite and >= 0, got {tf}")
             object.__setattr__(self, name, tf)
         if isinstance(self.spatial_terms, bool) or int(self.spatial_terms) != self.spatial_terms \
                 or self.spatial_terms < 0:
@@ -118,6 +134,12 @@ class SegmentEstimator:
         self._bandwidth = np.zeros(2)  # running sums of w log(|d xbar_t/dt| / |xbar_t|), w
         self._previous_rate: np.ndarray | None = None
         self.predicted_only = 0  #: samples bridged by prediction (dropped)
+        self._noise = np.zeros(7)  # fading means of the noise's mean square (6,), weight
+        self._last_errors: list[np.ndarray] = []  # the measured errors z of the last samples
+        self._reference_low = np.full(6, np.inf)
+        self._reference_high = np.full(6, -np.inf)
+        #: (6,) the factor g on the law's feedback gains per component (module docstring, 5.)
+        self.feedback_scale = np.ones(6)
 
     @property
     def error(self) -> np.ndarray:
@@ -125,12 +147,16 @@ class SegmentEstimator:
         return self._e.copy()
 
     def reset(self) -> None:
+        """Forget the filter state (after a gap in the samples); the noise level and the
+        reference range stay."""
         self._e[:] = 0.0
         self._e_t[:] = 0.0
         self._started = False
         self._bandwidth[:] = 0.0
         self._previous_rate = None
         self._alpha, self._beta = self.settings.gains(self._dt)
+        # the noise level (the sensors') and the reference range (the trajectory's) are kept
+        self._last_errors = []
 
     def _matrices(self, spans) -> tuple[np.ndarray, np.ndarray]:
         spans = tuple((int(a), int(b)) for a, b in spans)
@@ -161,6 +187,53 @@ class SegmentEstimator:
         log_ratio, weight = self._bandwidth
         return math.exp(log_ratio / weight) if weight > 0.0 else 0.0
 
+    def widen_reference_range(self, strain) -> None:
+        """Take the segment's reference strains known ahead, (..., n, 6) (e.g. the whole
+        published trajectory), into the reference range; every sample's own xbar is taken as it
+        comes. Without it the range, and with it the noise share, is only the part seen so far
+        (during a ramp-in a small range makes the noise look large)."""
+        x = np.asarray(strain, dtype=float).reshape(-1, 6)
+        if x.size:
+            np.minimum(self._reference_low, x.min(axis=0), out=self._reference_low)
+            np.maximum(self._reference_high, x.max(axis=0), out=self._reference_high)
+
+    @property
+    def noise_share(self) -> np.ndarray:
+        """(6,) running noise RMS (module docstring, 5.) as a share of the segment's own
+        reference range per component (0 before three consecutive measured samples or without
+        range)."""
+        weight = self._noise[6]
+        if weight <= 0.0:
+            return np.zeros(6)
+        span = self._reference_high - self._reference_low
+        for group in (slice(0, 3), slice(3, 6)):
+            g = span[group]
+            g[~(g > 1e-12)] = g.max() if g.max() > 1e-12 else np.inf
+        return np.sqrt(self._noise[:6] / weight) / span
+
+    def _track_noise(self, z: np.ndarray | None) -> None:
+        """z: the measured error (n, 6) of this sample, None for a gap (which restarts the
+        difference)."""
+        memory, share0 = self.settings.noise_memory, self.settings.curvature_noise_share
+        if memory <= 0.0 or share0 <= 0.0:
+            return
+        if z is None:
+            self._last_errors = []
+            return
+        last = self._last_errors
+        last.append(z)
+        if len(last) < 3:
+            return
+        second = last[2] - 2.0 * last[1] + last[0]
+        del last[0]
+        w = 1.0 - math.exp(-self._dt / memory)
+        self._noise *= 1.0 - w
+        self._noise[:6] += w * np.mean(second * second, axis=0) / 6.0
+        self._noise[6] += w
+        scale = np.ones(6)
+        scale[3:] = 1.0 / (1.0 + (self.noise_share[3:] / share0) ** 2)
+        self.feedback_scale = scale
+
     def _track_bandwidth(self, xbar_t: np.ndarray) -> None:
         memory = self.settings.bandwidth_memory
         if memory <= 0.0:
@@ -188,12 +261,16 @@ class SegmentEstimator:
             raise ValueError(f"segment {self._segment.segment} was handed segment "
                              f"{measurement.segment}'s measurement")
         self._track_bandwidth(xbar_t)
+        np.minimum(self._reference_low, xbar.min(axis=0), out=self._reference_low)
+        np.maximum(self._reference_high, xbar.max(axis=0), out=self._reference_high)
         if measurement is None:
+            self._track_noise(None)
             self._e = self._e + self._dt * self._e_t
             self.predicted_only += 1
             return xbar - self._e, xbar_t - self._e_t
         avg, interp = self._matrices(measurement.spans)
         z = interp @ (avg @ xbar - np.asarray(measurement.strain, dtype=float))
+        self._track_noise(z)
         if not self._started:
             self._e, self._e_t = z, np.zeros_like(z)
             self._started = True

@@ -310,11 +310,34 @@ class SegmentController:
                                     props.inertia_per_length])
         self._gain_p, self._gain_v = gains.proportional, gains.derivative
         self._gain_km, self._gain_i = gains.acceleration, gains.integral
+        self._feedback_scale = np.ones(6)  # g on p, v and on the integral's increments
         self._factor = np.empty((n, 6))
         self._has_acceleration_gain = bool(self._gain_km.any())
         self._adaptation = (FeedforwardAdaptation(options.adaptation_time, segment.dt,
                                                   self._gain_p, self._gain_i)
                             if options.adaptation_time > 0.0 else None)
+
+    def set_feedback_scale(self, scale) -> None:
+        """Scale the feedback by g (6,), 0 < g <= 1 per component, from now on: p and v, and the
+        integral's increments (its held value stays: no bump when g changes). The estimator's
+        noise level sets it (estimation.SegmentEstimator.feedback_scale); reset() keeps it."""
+        g = np.asarray(scale, dtype=float)
+        if g.shape != (6,) or not (np.all(np.isfinite(g)) and np.all(g > 0.0)
+                                   and np.all(g <= 1.0)):
+            raise ValueError(f"feedback scale must be (6,) in (0, 1], got {scale!r}")
+        if np.array_equal(g, self._feedback_scale):
+            return
+        self._feedback_scale = g.copy()
+        self._gain_p = self._gains.proportional * g
+        self._gain_v = self._gains.derivative * g
+        self._matrices_cache = None
+        if self._adaptation is not None:
+            self._adaptation.set_loop(self._gain_p, self._gains.integral * g)
+
+    @property
+    def feedback_scale(self) -> np.ndarray:
+        """(6,) g in effect (set_feedback_scale; ones by default)."""
+        return self._feedback_scale.copy()
 
     # ---- what the controller is -----------------------------------------------------------
     @property
@@ -518,7 +541,8 @@ class SegmentController:
 
     @property
     def error_integral(self) -> np.ndarray:
-        """(n, 6) time integral of the strain error xbar - x over the samples seen (s, 1/m s)."""
+        """(n, 6) time integral of the strain error xbar - x over the samples seen (s, 1/m s),
+        each increment weighted by the feedback scale in effect (set_feedback_scale)."""
         return self._error_integral.copy()
 
     def _integrate(self, strain: np.ndarray, reference) -> None:
@@ -528,7 +552,7 @@ class SegmentController:
             return
         xbar = np.asarray(reference.strain, dtype=float)
         error = xbar - strain
-        self._error_integral += self._segment.dt * error
+        self._error_integral += self._segment.dt * self._feedback_scale * error
         self._integrated_until = float(reference.t)
         if self._adaptation is not None:
             self._adaptation.update(error, xbar - UNDEFORMED_STRAIN

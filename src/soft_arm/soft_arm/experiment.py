@@ -276,6 +276,9 @@ class ClosedLoop:
         for a in (*self._table, self._table_area, self._scored_table):
             a.setflags(write=False)
         self._slices = [(c.nodes, slice(c.nodes[0], c.nodes[-1] + 1)) for c in self.controllers]
+        for estimator, (_, rows) in zip(self.estimators or (), self._slices):
+            # the whole reference is known ahead (the reference node publishes it at start-up)
+            estimator.widen_reference_range(self._table[0][:, rows])
         self._ref_now = self._segment_references(0)
         for ctl, ref in zip(self.controllers, self._ref_now):
             # the reference history starts at rest on t_0 (the controllers know nothing earlier)
@@ -400,6 +403,7 @@ class ClosedLoop:
             m, ref = measured[k - 1], self._ref_now[k - 1]
             if self.estimators is not None:
                 x, xt = self.estimators[k - 1].update(m, ref.strain, ctl.law_rate(ref))
+                ctl.set_feedback_scale(self.estimators[k - 1].feedback_scale)
             else:
                 # no estimator (full sensing with rates): a gap holds the last sample
                 m = m if m is not None else self._last_measurement[k - 1]

@@ -264,7 +264,9 @@ class SegmentControllerNode(Node):
                                          ("curvature_filter_time_constant", "a number >= 0 (s)"),
                                          ("bandwidth_memory", "a number >= 0 (s)"),
                                          ("spatial_terms", "an integer >= 0"),
-                                         ("use_measured_rates", ""))}
+                                         ("use_measured_rates", ""),
+                                         ("noise_memory", "a number >= 0 (s)"),
+                                         ("curvature_noise_share", "a number >= 0"))}
         try:
             settings = EstimatorSettings(**values)
         except ValueError as exc:
@@ -290,6 +292,8 @@ class SegmentControllerNode(Node):
             self.get_logger().error(f"rejected reference: {exc}")
             return
         self.trajectories = (self.trajectories + [trajectory])[-2:]
+        if self.estimator is not None:
+            self.estimator.widen_reference_range(trajectory.strain)
         if not self.reference_received.done():
             self.reference_received.set_result(True)
 
@@ -433,6 +437,7 @@ class SegmentControllerNode(Node):
             else:
                 x, xt = self.estimator.update(measurement, now.strain,
                                               self.controller.law_rate(now))
+                self.controller.set_feedback_scale(self.estimator.feedback_scale)
                 # a gap is answered from the prediction, the integral frozen (anti-windup)
                 actuation = self.controller.command(x, xt, now, nxt,
                                                     integrate=in_time and measurement is not None)
