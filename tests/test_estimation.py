@@ -58,7 +58,8 @@ def test_noise_is_filtered_and_a_constant_error_is_recovered():
 @pytest.mark.parametrize("omega, filtered", [(0.05, True), (20.0, False)])
 def test_the_filter_memory_is_limited_by_the_references_own_frequency(omega, filtered):
     """A 2 s filter on a 0.05 rad/s reference filters the noise; on a 20 rad/s one (omega dt = 2,
-    the shear scenario's) it is shortened to nothing: only the line fit over the nodes acts."""
+    the shear scenario's) the one on u is shortened to nothing: only the line fit over the nodes
+    acts. The one on v is not shortened (the adaptation learns from v's unfiltered error)."""
     est = SegmentEstimator(SEG, _filter(2.0, bandwidth_memory=5.0))
     rng = np.random.default_rng(1)
     errors = []
@@ -66,10 +67,12 @@ def test_the_filter_memory_is_limited_by_the_references_own_frequency(omega, fil
         t = i * SEG.dt
         x, xt = np.zeros((10, 6)), np.zeros((10, 6))
         x[:, 3], xt[:, 3] = np.sin(omega * t), omega * np.cos(omega * t)
+        x[:, 0], xt[:, 0] = x[:, 3], xt[:, 3]
         xe, _ = est.update(_measure(t, x + rng.standard_normal(x.shape)), x, xt)
         if i > 100:
-            errors.append((xe - x)[:, 3])
-    spread = np.std(errors)  # unit noise; a line fit over 10 nodes alone leaves sqrt(2/10)
+            errors.append((xe - x)[:, [3, 0]])
+    spread, spread_v = np.std(np.array(errors), axis=(0, 1))  # unit noise; a line fit over 10
+    assert spread_v < 0.2  # nodes alone leaves sqrt(2/10)
     if filtered:
         assert est.reference_frequency < 0.5 and spread < 0.2
     else:
@@ -178,3 +181,50 @@ def test_the_noise_level_is_measured_and_softens_only_the_curvature_feedback():
         x, xt = _reference(i * SEG.dt)
         off.update(_measure(i * SEG.dt, x + sigma * rng.standard_normal(x.shape)), x, xt)
     np.testing.assert_array_equal(off.feedback_scale, 1.0)
+
+
+def test_the_adaptation_learns_from_the_unfiltered_error_on_v_and_the_filtered_one_on_u():
+    rng = np.random.default_rng(5)
+    est = SegmentEstimator(SEG, EstimatorSettings())
+    assert est.adaptation_error is None
+    for i in range(30):
+        x, xt = _reference(i * SEG.dt)
+        y = x - 0.5 + 0.1 * rng.standard_normal(x.shape)
+        xe, _ = est.update(_measure(i * SEG.dt, y), x, xt)
+    _, interp = est._matrices(tuple((j, j) for j in SEG.nodes))
+    np.testing.assert_allclose(est.adaptation_error[:, :3], interp @ (x - y)[:, :3], atol=1e-12)
+    np.testing.assert_allclose(est.adaptation_error[:, 3:], (x - xe)[:, 3:], atol=1e-12)
+    assert not np.allclose(est.adaptation_error[:, :3], (x - xe)[:, :3])  # v is filtered (0.2 s)
+    est.update(None, x, xt)  # a gap: nothing to learn from
+    assert est.adaptation_error is None
+
+
+def test_clean_sensors_are_not_filtered_in_time_and_noisy_ones_are():
+    settings = EstimatorSettings()  # T_f 0.2 s on v, 2 s on u; s_f = 0.002
+    s_f, dt = settings.filter_noise_share, SEG.dt
+    alpha, _ = settings.gains(dt, noise_share=np.array([np.nan] * 3 + [s_f] * 3))
+    assert alpha[0] == pytest.approx(1 - np.exp(-dt / 0.2) ** 2)  # no range: as set
+    assert alpha[3] == pytest.approx(1 - np.exp(-dt / 1.0) ** 2)  # r = 1: memory halved
+    alpha, _ = settings.gains(dt, noise_share=np.zeros(6))
+    np.testing.assert_array_equal(alpha, 1.0)  # no noise: no memory
+    # in the loop (no bandwidth limit): a clean, slowly changing error is taken as measured,
+    # the same error with noise is filtered, and without the noise scaling the clean one lags
+    rng = np.random.default_rng(7)
+    misfit = {}
+    for name, sigma, share in (("clean", 0.0, s_f), ("noisy", 3.0, s_f), ("fixed", 0.0, 0.0)):
+        est = SegmentEstimator(SEG, EstimatorSettings(bandwidth_memory=0.0,
+                                                      filter_noise_share=share))
+        est.widen_reference_range(np.stack([_reference(t)[0] for t in np.arange(0, 2.1, 0.01)]))
+        out = []
+        for i in range(600):
+            t = i * dt
+            x, xt = _reference(t)
+            error = 3.0 * np.sin(0.2 * t)
+            xe, _ = est.update(_measure(t, x - error + sigma * rng.standard_normal(x.shape)),
+                               x, xt)
+            if i > 300:
+                out.append((x - xe)[:, 3:] - error)
+        misfit[name] = float(np.sqrt(np.mean(np.square(out))))
+    print(f"\n[noise-scaled filter] misfit {misfit}")
+    assert misfit["clean"] < 1e-4 < 1e-2 < misfit["fixed"]
+    assert misfit["noisy"] < 0.5 * 3.0 * np.sqrt(2 / 10)  # the projection alone leaves 1.34

@@ -41,9 +41,10 @@ THETA_BOUNDS = (-0.75, 3.0)
 #: a fast reference brings the information of many cycles per second: the adaptation time is
 #: shortened to T_a / (1 + omega T_a / REFERENCE_RADIANS), omega (rad/s) the demand's own
 #: frequency, so that it spans at least about this many radians of the reference (0.8 periods).
-#: Measured on shear (robustness table): 10 rad left tau x2 at 4.9 % and all_at_once at 3.9 %,
-#: 5 rad 3.0 % and 3.2 %, 3 rad 2.6 % and 3.1 %; 2 rad is unstable (noise_1pct 6.4 %, and the
-#: solver fails with one sensed channel per segment): 5 rad keeps a margin of 2.5 from it
+#: Measured on shear (robustness table, the adaptation on the filtered error): 10 rad left tau
+#: x2 at 4.9 % and all_at_once at 3.9 %, 5 rad 3.0 % and 3.2 %, 3 rad 2.6 % and 3.1 %, 2 rad
+#: 2.6 % and 3.1 % but noise_1pct 1.02 % (5 rad: 0.95 %). 2 rad once looked unstable (noise_1pct
+#: 6.4 %, solver failures): that was the simulator's sub-step retry, since fixed
 REFERENCE_RADIANS = 5.0
 #: memory (s) of the running estimate of omega^2 = <sum_n w_t^2> / <sum_n w^2>
 OMEGA_MEMORY_S = 1.0

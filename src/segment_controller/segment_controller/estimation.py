@@ -19,7 +19,14 @@ which is small and slow when the law tracks, is filtered. Per sample t_i:
    filtering, e_t a backward difference).
 3. *Dropped sample* (``None``): predict only, e += dt e_t.
 4. *Rates*: the filter's e_t gives x_t = xbar_t - e_t whether or not the driver sends rates
-   (``use_measured_rates`` takes the driver's rates instead when they come).
+   (``use_measured_rates`` takes the driver's rates instead when they come). The adaptive
+   feedforward, which averages over time by itself, learns from
+   :attr:`SegmentEstimator.adaptation_error`: on v the unfiltered z (the v filter is not
+   bandwidth-limited, and at a fast reference its lag misleads the adaptation: shear
+   all_at_once 2.95 % with a 0.05 s v filter and the filtered error, 1.87 % with 0.2 s and z),
+   on u the filtered e (the u filter is switched off where the reference is fast; where it is
+   on, z made the clean rows worse: bending nominal 0.272 -> 1.32 %, torsion E x0.7 0.0016 ->
+   1.24 %).
 5. *Noise level*: the second difference of the measured error over three consecutive samples,
    z_i - 2 z_(i-1) + z_(i-2), whose mean square is 6 sigma^2 for white noise of sigma and
    e_tt^2 dt^4 (nothing, at dt = 0.1 s on a smooth error) for the error itself: RMS over the
@@ -29,7 +36,11 @@ which is small and slow when the law tracks, is filtered. Per sample t_i:
    It sets :attr:`SegmentEstimator.feedback_scale`, g = 1 / (1 + (share / s_0)^2) on u with
    s_0 = ``curvature_noise_share``: the curvature feedback passes the low-frequency part of the
    noise into the strain (torsion with 3 % noise: tip 1.55 deg at g = 1), so it is softened by
-   as much as the sensors are noisy and not at all with clean sensors.
+   as much as the sensors are noisy and not at all with clean sensors. The same level scales
+   the filter memories of step 2 by r / (1 + r), r = (share / ``filter_noise_share``)^2: clean
+   sensors are not filtered in time (the filter's lag cost the paper's start: bending nominal
+   0.272 % filtered, 0.221 % not). A kind (v or u) without any reference range has no share
+   (NaN): its filters and gains stay as set.
 
 Returns x = xbar - e (n, 6) and x_t = xbar_t - e_t (n, 6) for the law.
 """
@@ -53,11 +64,13 @@ class EstimatorSettings:
     #: the same for the bending/torsion strains u
     curvature_filter_time_constant: float = 2.0
     #: memory (s) of the running estimate of the segment's reference frequency omega_ref
-    #: (0: no bandwidth limit). Each memory T_f above is shortened to
-    #: T_f / (1 + (omega_ref T_f)^4): a filter slower than the reference it tracks lags the
-    #: tracking error the reference drives (shear, omega dt = 2.2: a 0.05-0.5 s filter on u lets
-    #: the structural error grow until the rod solver fails, docs/robustness.md); for the slow
-    #: scenarios (omega T_f ~ 0.1) it changes nothing
+    #: (0: no bandwidth limit). The memory on u is shortened to T_f / (1 + (omega_ref T_f)^4): a
+    #: filter slower than the reference it tracks lags the tracking error the reference drives
+    #: (shear, omega dt = 2.2: a 0.05-0.5 s filter on u let the structural curvature error grow
+    #: until the rod solver failed, docs/robustness.md); for the slow scenarios (omega T_f ~ 0.1)
+    #: it changes nothing. The memory on v is not: the adaptive feedforward, which corrects v in
+    #: shear, learns from the unfiltered error there (:attr:`SegmentEstimator.adaptation_error`),
+    #: and the feedback gains from the filtered one (shear all_at_once 3.21 -> 1.87 %)
     bandwidth_memory: float = 20.0
     #: project the error at the nodes onto a polynomial in s of this many terms within the
     #: segment (2: a line; 0: off): sensor noise is independent per node, the error is smooth
@@ -70,10 +83,17 @@ class EstimatorSettings:
     #: which the curvature feedback gains p2, v2, i2 are halved: g = 1 / (1 + (share / s_0)^2)
     #: (0: never softened)
     curvature_noise_share: float = 0.008
+    #: the noise level s_f at which the filter memories above are halved: each is
+    #: T_f r / (1 + r), r = (share / s_f)^2 with the largest share of its kind (v or u), so
+    #: that clean sensors are not filtered in time (the projection along the segment stays: a
+    #: noise-weighted blend of it measured worse, torsion noise_3pct 0.53 -> 2.19 %; 0: the
+    #: memories as set, whatever the noise)
+    filter_noise_share: float = 0.002
 
     def __post_init__(self) -> None:
         for name in ("filter_time_constant", "curvature_filter_time_constant",
-                     "bandwidth_memory", "noise_memory", "curvature_noise_share"):
+                     "bandwidth_memory", "noise_memory", "curvature_noise_share",
+                     "filter_noise_share"):
             tf = float(getattr(self, name))
             if not (math.isfinite(tf) and tf >= 0.0):
                 raise ValueError(f"EstimatorSettings.{name} must be finite and >= 0, got {tf}")
@@ -83,17 +103,32 @@ class EstimatorSettings:
             raise ValueError(f"EstimatorSettings.spatial_terms must be an integer >= 0, got "
                              f"{self.spatial_terms!r}")
 
-    def gains(self, dt: float, omega: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def gains(self, dt: float, omega: float = 0.0, noise_share=None
+              ) -> tuple[np.ndarray, np.ndarray]:
         """(alpha (6,), beta (6,)) of the filter per component at step dt (s), with the
-        memories shortened for a reference of frequency omega (rad/s; 0: none)."""
+        memory on u shortened for a reference of frequency omega (rad/s; 0: none) and every
+        memory scaled by the noise level noise_share (6,) (None: as set)."""
         alpha, beta = np.ones(6), np.ones(6)
-        for cols, tf in ((slice(0, 3), self.filter_time_constant),
-                         (slice(3, 6), self.curvature_filter_time_constant)):
-            tf = tf / (1.0 + (omega * tf) ** 4)
+        for cols, tf, limited in ((slice(0, 3), self.filter_time_constant, False),
+                                  (slice(3, 6), self.curvature_filter_time_constant, True)):
+            if limited:
+                tf = tf / (1.0 + (omega * tf) ** 4)
+            if noise_share is not None:
+                tf = tf * filter_strength(noise_share[cols], self.filter_noise_share)
             if tf > 0.0:
                 theta = math.exp(-dt / tf)
                 alpha[cols], beta[cols] = 1.0 - theta**2, (1.0 - theta) ** 2
         return alpha, beta
+
+
+def filter_strength(share: np.ndarray, filter_share: float) -> float:
+    """r / (1 + r), r = (max(share) / filter_share)^2, for one kind's noise shares (1: the
+    filters as set, when the noise cannot be judged (NaN) or filter_share is 0)."""
+    top = float(np.max(share))
+    if filter_share <= 0.0 or math.isnan(top):
+        return 1.0
+    r = (top / filter_share) ** 2
+    return r / (1.0 + r)
 
 
 def reconstruction_matrix(arc_length, spans_local) -> tuple[np.ndarray, np.ndarray]:
@@ -140,6 +175,9 @@ class SegmentEstimator:
         self._reference_high = np.full(6, -np.inf)
         #: (6,) the factor g on the law's feedback gains per component (module docstring, 5.)
         self.feedback_scale = np.ones(6)
+        #: (n, 6) the error the adaptive feedforward learns from (module docstring, 4.), None
+        #: before the first sample and on a dropped one
+        self.adaptation_error: np.ndarray | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -200,22 +238,23 @@ class SegmentEstimator:
     @property
     def noise_share(self) -> np.ndarray:
         """(6,) running noise RMS (module docstring, 5.) as a share of the segment's own
-        reference range per component (0 before three consecutive measured samples or without
-        range)."""
-        weight = self._noise[6]
-        if weight <= 0.0:
-            return np.zeros(6)
+        reference range per component (0 before three consecutive measured samples; NaN for a
+        kind, v or u, without any range: its noise cannot be judged, and its filters and gains
+        stay as set)."""
         span = self._reference_high - self._reference_low
         for group in (slice(0, 3), slice(3, 6)):
             g = span[group]
-            g[~(g > 1e-12)] = g.max() if g.max() > 1e-12 else np.inf
+            g[~(g > 1e-12)] = g.max() if g.max() > 1e-12 else np.nan
+        weight = self._noise[6]
+        if weight <= 0.0:
+            return np.where(np.isnan(span), np.nan, 0.0)
         return np.sqrt(self._noise[:6] / weight) / span
 
     def _track_noise(self, z: np.ndarray | None) -> None:
         """z: the measured error (n, 6) of this sample, None for a gap (which restarts the
         difference)."""
         memory, share0 = self.settings.noise_memory, self.settings.curvature_noise_share
-        if memory <= 0.0 or share0 <= 0.0:
+        if memory <= 0.0 or (share0 <= 0.0 and self.settings.filter_noise_share <= 0.0):
             return
         if z is None:
             self._last_errors = []
@@ -230,9 +269,11 @@ class SegmentEstimator:
         self._noise *= 1.0 - w
         self._noise[:6] += w * np.mean(second * second, axis=0) / 6.0
         self._noise[6] += w
-        scale = np.ones(6)
-        scale[3:] = 1.0 / (1.0 + (self.noise_share[3:] / share0) ** 2)
-        self.feedback_scale = scale
+        if share0 > 0.0:
+            scale = np.ones(6)
+            scale[3:] = np.nan_to_num(1.0 / (1.0 + (self.noise_share[3:] / share0) ** 2),
+                                      nan=1.0)
+            self.feedback_scale = scale
 
     def _track_bandwidth(self, xbar_t: np.ndarray) -> None:
         memory = self.settings.bandwidth_memory
@@ -248,7 +289,11 @@ class SegmentEstimator:
         w = 1.0 - math.exp(-self._dt / memory)
         self._bandwidth *= 1.0 - w
         self._bandwidth += w * np.array([math.log(acc / vel), 1.0])
-        self._alpha, self._beta = self.settings.gains(self._dt, self.reference_frequency)
+        self._set_gains()
+
+    def _set_gains(self) -> None:
+        noise = self.noise_share if self.settings.filter_noise_share > 0.0 else None
+        self._alpha, self._beta = self.settings.gains(self._dt, self.reference_frequency, noise)
 
     def update(self, measurement, reference_strain, reference_rate
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -265,12 +310,15 @@ class SegmentEstimator:
         np.maximum(self._reference_high, xbar.max(axis=0), out=self._reference_high)
         if measurement is None:
             self._track_noise(None)
+            self.adaptation_error = None
             self._e = self._e + self._dt * self._e_t
             self.predicted_only += 1
             return xbar - self._e, xbar_t - self._e_t
         avg, interp = self._matrices(measurement.spans)
         z = interp @ (avg @ xbar - np.asarray(measurement.strain, dtype=float))
         self._track_noise(z)
+        if self.settings.filter_noise_share > 0.0:
+            self._set_gains()
         if not self._started:
             self._e, self._e_t = z, np.zeros_like(z)
             self._started = True
@@ -279,6 +327,7 @@ class SegmentEstimator:
             residual = z - predicted
             self._e = predicted + self._alpha * residual
             self._e_t = self._e_t + (self._beta / self._dt) * residual
+        self.adaptation_error = np.concatenate((z[:, :3], self._e[:, 3:]), axis=1)
         rate = xbar_t - self._e_t
         if self.settings.use_measured_rates and measurement.rate is not None:
             rate = xbar_t - interp @ (avg @ xbar_t - np.asarray(measurement.rate, dtype=float))

@@ -545,9 +545,9 @@ class SegmentController:
         each increment weighted by the feedback scale in effect (set_feedback_scale)."""
         return self._error_integral.copy()
 
-    def _integrate(self, strain: np.ndarray, reference) -> None:
+    def _integrate(self, strain: np.ndarray, reference, adaptation_error=None) -> None:
         """Add dt (xbar(t_i) - x(t_i)) once per sample time (rectangle rule, causal), and
-        adapt the feedforward on the same sample."""
+        adapt the feedforward on the same sample (on adaptation_error (n, 6) when given)."""
         if reference.t <= self._integrated_until + self._time_tolerance:
             return
         xbar = np.asarray(reference.strain, dtype=float)
@@ -555,6 +555,8 @@ class SegmentController:
         self._error_integral += self._segment.dt * self._feedback_scale * error
         self._integrated_until = float(reference.t)
         if self._adaptation is not None:
+            if adaptation_error is not None:
+                error = _as_state("adaptation_error", adaptation_error, self.n_nodes)
             self._adaptation.update(error, xbar - UNDEFORMED_STRAIN
                                     + self._segment.damping_time * self._rate_at(reference))
 
@@ -598,7 +600,8 @@ class SegmentController:
         return self._law(reference, reference, area)
 
     def command(self, strain, strain_rate, reference_now: "SegmentReference",
-                reference_next: "SegmentReference", *, integrate: bool = True) -> np.ndarray:
+                reference_next: "SegmentReference", *, integrate: bool = True,
+                adaptation_error=None) -> np.ndarray:
         """Sampled-timing actuation (n, 6) to hold over t_i -> t_{i+1}.
 
         strain, strain_rate: (n, 6) this segment's state at t_i (1, 1/m; per s);
@@ -606,6 +609,9 @@ class SegmentController:
         (feedforward). The sections come from the measured stretch of ``strain``.
         integrate=False freezes the integral at this sample (anti-windup: pass it when the
         previous answer went out late, or the state is a prediction over a dropped sample).
+        adaptation_error: (n, 6) the error xbar - x the adaptive feedforward learns from instead
+        of reference_now - strain (an estimator's unfiltered error: the filter's lag would
+        delay it; None: the law's own).
         With LawOptions the command is also clamped and lag-inverted (LawOptions).
         """
         if self._timing != "sampled":
@@ -628,7 +634,7 @@ class SegmentController:
                 self._history_restarts += 1
         if integrate:
             before = self._error_integral.copy() if self._limits_on else None
-            self._integrate(x, reference_now)
+            self._integrate(x, reference_now, adaptation_error)
         area = self.measured_area_scale(x)
         if self._plain:
             return self._sampled_law(reference_next, reference_now, area, x, xt)

@@ -411,8 +411,10 @@ class ClosedLoop:
                     continue
                 self._last_measurement[k - 1] = m
                 x, xt = m.strain, m.rate
-            self.offset[rows] = ctl.command(x, xt, ref, ref_next[k - 1],
-                                            integrate=measured[k - 1] is not None)
+            self.offset[rows] = ctl.command(
+                x, xt, ref, ref_next[k - 1], integrate=measured[k - 1] is not None,
+                adaptation_error=None if self.estimators is None
+                else self.estimators[k - 1].adaptation_error)
         self._set_sampled_actuation()
         return self._advance(ref_next)
 

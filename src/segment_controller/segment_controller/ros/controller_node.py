@@ -266,7 +266,8 @@ class SegmentControllerNode(Node):
                                          ("spatial_terms", "an integer >= 0"),
                                          ("use_measured_rates", ""),
                                          ("noise_memory", "a number >= 0 (s)"),
-                                         ("curvature_noise_share", "a number >= 0"))}
+                                         ("curvature_noise_share", "a number >= 0"),
+                                         ("filter_noise_share", "a number >= 0"))}
         try:
             settings = EstimatorSettings(**values)
         except ValueError as exc:
@@ -439,8 +440,9 @@ class SegmentControllerNode(Node):
                                               self.controller.law_rate(now))
                 self.controller.set_feedback_scale(self.estimator.feedback_scale)
                 # a gap is answered from the prediction, the integral frozen (anti-windup)
-                actuation = self.controller.command(x, xt, now, nxt,
-                                                    integrate=in_time and measurement is not None)
+                actuation = self.controller.command(
+                    x, xt, now, nxt, integrate=in_time and measurement is not None,
+                    adaptation_error=self.estimator.adaptation_error)
         except ValueError as exc:
             self.get_logger().error(f"law failed at t = {t:.6f} s: {exc}")
             return
