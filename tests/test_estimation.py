@@ -146,9 +146,10 @@ def test_in_the_loop_a_controller_depends_only_on_its_own_segments_measurement()
 
 
 def test_the_noise_level_is_measured_and_softens_only_the_curvature_feedback():
-    """White noise of sigma on every node: the second difference gives the noise after the
-    spatial projection (a line over 10 nodes: sigma sqrt(mean of the hat matrix's diagonal) =
-    sigma sqrt(2/10)) as a share of the reference range; a smooth error gives nothing."""
+    """White noise of sigma on every node: the second difference along s gives the noise after
+    the spatial projection (a line over 10 nodes: sigma sqrt(mean of the hat matrix's
+    diagonal) = sigma sqrt(2/10)) as a share of the reference range; a smooth error gives
+    nothing."""
     rng = np.random.default_rng(3)
     settings = EstimatorSettings(noise_memory=200.0)
     noisy, clean = SegmentEstimator(SEG, settings), SegmentEstimator(SEG, settings)
@@ -228,3 +229,20 @@ def test_clean_sensors_are_not_filtered_in_time_and_noisy_ones_are():
     print(f"\n[noise-scaled filter] misfit {misfit}")
     assert misfit["clean"] < 1e-4 < 1e-2 < misfit["fixed"]
     assert misfit["noisy"] < 0.5 * 3.0 * np.sqrt(2 / 10)  # the projection alone leaves 1.34
+
+
+def test_a_fast_error_is_not_taken_for_noise_where_every_node_is_sensed():
+    """An error that changes fast in time but smoothly in s (shear's, omega dt = 2): with every
+    node sensed the noise is measured along s and reads nothing; with two channels only the
+    time difference is left, and it reads the error itself."""
+    full, sparse = SegmentEstimator(SEG), SegmentEstimator(SEG)
+    spans = sensed_spans(SEG.nodes, 2)
+    for i in range(200):
+        t = i * SEG.dt
+        x, xt = _reference(t)
+        y = x - 3.0 * np.sin(20.0 * t)
+        full.update(_measure(t, y), x, xt)
+        sparse.update(_measure(t, np.array([y[:5].mean(axis=0), y[5:].mean(axis=0)]), spans),
+                      x, xt)
+    assert np.all(full.noise_share[3:] < 1e-9)
+    assert np.all(sparse.noise_share[3:] > 1e-3)

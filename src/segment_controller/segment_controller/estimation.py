@@ -27,20 +27,25 @@ which is small and slow when the law tracks, is filtered. Per sample t_i:
    on u the filtered e (the u filter is switched off where the reference is fast; where it is
    on, z made the clean rows worse: bending nominal 0.272 -> 1.32 %, torsion E x0.7 0.0016 ->
    1.24 %).
-5. *Noise level*: the second difference of the measured error over three consecutive samples,
-   z_i - 2 z_(i-1) + z_(i-2), whose mean square is 6 sigma^2 for white noise of sigma and
-   e_tt^2 dt^4 (nothing, at dt = 0.1 s on a smooth error) for the error itself: RMS over the
-   nodes, in a fading mean over ``noise_memory``, as a share of the segment's own reference
-   range per component (the running max - min of xbar over its nodes; a component without range
-   takes the largest of its kind).
+5. *Noise level*: a second difference of the measured error, whose mean square is 6 sigma^2
+   for white noise of sigma and nearly nothing for a smooth error: along s when every node is
+   sensed on its own and evenly spaced (e_ss^2 ds^4; scaled by trace(P)/n to the projected
+   error's noise), else over three consecutive samples, z_i - 2 z_(i-1) + z_(i-2) (e_tt^2 dt^4,
+   which a fast reference makes large: shear's error at omega dt = 2.2 read as noise). RMS over
+   the nodes, in a fading mean over ``noise_memory``, as a share of the segment's own reference
+   range per component (the running max - min of xbar over its nodes, widened by the trajectory
+   known ahead; a component without range takes the largest of its kind).
    It sets :attr:`SegmentEstimator.feedback_scale`, g = 1 / (1 + (share / s_0)^2) on u with
-   s_0 = ``curvature_noise_share``: the curvature feedback passes the low-frequency part of the
-   noise into the strain (torsion with 3 % noise: tip 1.55 deg at g = 1), so it is softened by
-   as much as the sensors are noisy and not at all with clean sensors. The same level scales
-   the filter memories of step 2 by r / (1 + r), r = (share / ``filter_noise_share``)^2: clean
-   sensors are not filtered in time (the filter's lag cost the paper's start: bending nominal
-   0.272 % filtered, 0.221 % not). A kind (v or u) without any reference range has no share
-   (NaN): its filters and gains stay as set.
+   s_0 = ``curvature_noise_share`` (0.012: torsion noise_3pct tip over seeds 1-6 and 9
+   0.59-0.88 deg; 0.008 0.68-0.95, 0.005 1.04 at seed 3: too soft a loop leaves the sag). The
+   curvature feedback passes the low-frequency part of the noise into the strain (torsion
+   with 3 % noise: tip 1.55 deg at g = 1), so it is softened by as much as the sensors are
+   noisy and not at all with clean sensors. The same level sets the strength r / (1 + r),
+   r = (share / ``filter_noise_share``)^2, of the filters of steps 1 and 2 (the projection
+   along s is blended with the unprojected error, the memories scaled): clean sensors are not
+   filtered (the filters cost the paper's start: bending nominal 0.272 %
+   filtered, 0.205 % not; shear 0.050 and 0.026 %). A kind (v or u) without any reference range
+   has no share (NaN): its filters and gains stay as set.
 
 Returns x = xbar - e (n, 6) and x_t = xbar_t - e_t (n, 6) for the law.
 """
@@ -82,12 +87,12 @@ class EstimatorSettings:
     #: the noise level s_0 (noise RMS as a share of the segment's own reference range) at
     #: which the curvature feedback gains p2, v2, i2 are halved: g = 1 / (1 + (share / s_0)^2)
     #: (0: never softened)
-    curvature_noise_share: float = 0.008
-    #: the noise level s_f at which the filter memories above are halved: each is
-    #: T_f r / (1 + r), r = (share / s_f)^2 with the largest share of its kind (v or u), so
-    #: that clean sensors are not filtered in time (the projection along the segment stays: a
-    #: noise-weighted blend of it measured worse, torsion noise_3pct 0.53 -> 2.19 %; 0: the
-    #: memories as set, whatever the noise)
+    curvature_noise_share: float = 0.012
+    #: the noise level s_f at which the estimator's filters are at half strength: each memory
+    #: above is T_f r / (1 + r), and the error is r / (1 + r) projected along the segment
+    #: (``spatial_terms``) and 1 / (1 + r) as measured, r = (share / s_f)^2 with the largest
+    #: share of its kind (v or u): clean sensors are not filtered at all (0: the filters as
+    #: set, whatever the noise)
     filter_noise_share: float = 0.002
 
     def __post_init__(self) -> None:
@@ -162,7 +167,8 @@ class SegmentEstimator:
         n = len(segment.nodes)
         self._index = {j: i for i, j in enumerate(segment.nodes)}
         self._spans: tuple | None = None
-        self._avg = self._interp = None
+        self._avg = self._interp = self._raw = None
+        self._uniform_nodes, self._projected_share = False, 1.0
         self._e = np.zeros((n, 6))
         self._e_t = np.zeros((n, 6))
         self._started = False
@@ -208,11 +214,21 @@ class SegmentEstimator:
                         f"{self._segment.nodes[-1]}")
                 local.append((self._index[first], self._index[last]))
             self._avg, self._interp = reconstruction_matrix(self._segment.arc_length, local)
+            self._raw = self._interp
+            n = len(self._segment.nodes)
+            steps = np.diff(np.asarray(self._segment.arc_length, dtype=float))
+            # every node sensed on its own, evenly spaced: the noise is measured along s
+            self._uniform_nodes = (len(local) == n and all(a == b == i for i, (a, b) in
+                                                             enumerate(local))
+                                   and n >= 5 and np.ptp(steps) <= 1e-9 * steps.mean())
             terms = self.settings.spatial_terms
             if 0 < terms < len(self._segment.nodes):
                 s = np.asarray(self._segment.arc_length)
                 basis = np.vander((s - s.mean()) / (np.ptp(s) or 1.0), terms, increasing=True)
                 self._interp = basis @ np.linalg.pinv(basis) @ self._interp
+            # the projected error's noise variance per node over the unprojected one's
+            self._projected_share = float(np.trace(self._interp)) / n if self._uniform_nodes \
+                else 1.0
             self._spans = spans
         return self._avg, self._interp
 
@@ -250,21 +266,27 @@ class SegmentEstimator:
             return np.where(np.isnan(span), np.nan, 0.0)
         return np.sqrt(self._noise[:6] / weight) / span
 
-    def _track_noise(self, z: np.ndarray | None) -> None:
+    def _track_noise(self, z: np.ndarray | None, channel_error: np.ndarray | None = None
+                     ) -> None:
         """z: the measured error (n, 6) of this sample, None for a gap (which restarts the
-        difference)."""
+        difference); channel_error: (n, 6) the unprojected error when every node is sensed (the
+        second difference is then taken along s, scaled to the projected error)."""
         memory, share0 = self.settings.noise_memory, self.settings.curvature_noise_share
         if memory <= 0.0 or (share0 <= 0.0 and self.settings.filter_noise_share <= 0.0):
             return
         if z is None:
             self._last_errors = []
             return
-        last = self._last_errors
-        last.append(z)
-        if len(last) < 3:
-            return
-        second = last[2] - 2.0 * last[1] + last[0]
-        del last[0]
+        if channel_error is not None and len(channel_error) >= 5:
+            second = channel_error[2:] - 2.0 * channel_error[1:-1] + channel_error[:-2]
+            second = second * math.sqrt(self._projected_share)
+        else:
+            last = self._last_errors
+            last.append(z)
+            if len(last) < 3:
+                return
+            second = last[2] - 2.0 * last[1] + last[0]
+            del last[0]
         w = 1.0 - math.exp(-self._dt / memory)
         self._noise *= 1.0 - w
         self._noise[:6] += w * np.mean(second * second, axis=0) / 6.0
@@ -315,10 +337,20 @@ class SegmentEstimator:
             self.predicted_only += 1
             return xbar - self._e, xbar_t - self._e_t
         avg, interp = self._matrices(measurement.spans)
-        z = interp @ (avg @ xbar - np.asarray(measurement.strain, dtype=float))
-        self._track_noise(z)
+        channel_error = avg @ xbar - np.asarray(measurement.strain, dtype=float)
+        z = interp @ channel_error
+        self._track_noise(z, channel_error if self._uniform_nodes else None)
         if self.settings.filter_noise_share > 0.0:
             self._set_gains()
+            if self._noise[6] > 0.0 and self._raw is not interp:
+                # the projection along s by as much as the noise asks (before any noise is
+                # measured: fully, as the first samples' raw noise lingers: torsion
+                # noise_3pct 0.53 -> 2.19 % when the first two went in unprojected)
+                weight = np.empty(6)
+                share = self.noise_share
+                for cols in (slice(0, 3), slice(3, 6)):
+                    weight[cols] = filter_strength(share[cols], self.settings.filter_noise_share)
+                z = weight * z + (1.0 - weight) * (self._raw @ channel_error)
         if not self._started:
             self._e, self._e_t = z, np.zeros_like(z)
             self._started = True
