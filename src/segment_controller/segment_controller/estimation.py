@@ -119,21 +119,25 @@ class EstimatorSettings:
             if limited:
                 tf = tf / (1.0 + (omega * tf) ** 4)
             if noise_share is not None:
-                tf = tf * filter_strength(noise_share[cols], self.filter_noise_share)
+                tf = tf * filter_strengths(noise_share, self.filter_noise_share)[cols.start]
             if tf > 0.0:
                 theta = math.exp(-dt / tf)
                 alpha[cols], beta[cols] = 1.0 - theta**2, (1.0 - theta) ** 2
         return alpha, beta
 
 
-def filter_strength(share: np.ndarray, filter_share: float) -> float:
-    """r / (1 + r), r = (max(share) / filter_share)^2, for one kind's noise shares (1: the
-    filters as set, when the noise cannot be judged (NaN) or filter_share is 0)."""
-    top = float(np.max(share))
-    if filter_share <= 0.0 or math.isnan(top):
-        return 1.0
-    r = (top / filter_share) ** 2
-    return r / (1.0 + r)
+def filter_strengths(share: np.ndarray, filter_share: float) -> np.ndarray:
+    """(6,) r / (1 + r) per component, r = (largest share of its kind (v or u) / filter_share)^2,
+    from the noise shares (6,) (1: the filters as set, where the noise cannot be judged (NaN)
+    or filter_share is 0)."""
+    out = np.ones(6)
+    if filter_share > 0.0:
+        for cols in (slice(0, 3), slice(3, 6)):
+            top = float(np.max(share[cols]))
+            if not math.isnan(top):
+                r = (top / filter_share) ** 2
+                out[cols] = r / (1.0 + r)
+    return out
 
 
 def reconstruction_matrix(arc_length, spans_local) -> tuple[np.ndarray, np.ndarray]:
@@ -167,7 +171,7 @@ class SegmentEstimator:
         n = len(segment.nodes)
         self._index = {j: i for i, j in enumerate(segment.nodes)}
         self._spans: tuple | None = None
-        self._avg = self._interp = self._raw = None
+        self._avg = self._interp = self._unprojected = None
         self._uniform_nodes, self._projected_share = False, 1.0
         self._e = np.zeros((n, 6))
         self._e_t = np.zeros((n, 6))
@@ -214,7 +218,7 @@ class SegmentEstimator:
                         f"{self._segment.nodes[-1]}")
                 local.append((self._index[first], self._index[last]))
             self._avg, self._interp = reconstruction_matrix(self._segment.arc_length, local)
-            self._raw = self._interp
+            self._unprojected = self._interp
             n = len(self._segment.nodes)
             steps = np.diff(np.asarray(self._segment.arc_length, dtype=float))
             # every node sensed on its own, evenly spaced: the noise is measured along s
@@ -271,13 +275,14 @@ class SegmentEstimator:
         """z: the measured error (n, 6) of this sample, None for a gap (which restarts the
         difference); channel_error: (n, 6) the unprojected error when every node is sensed (the
         second difference is then taken along s, scaled to the projected error)."""
-        memory, share0 = self.settings.noise_memory, self.settings.curvature_noise_share
-        if memory <= 0.0 or (share0 <= 0.0 and self.settings.filter_noise_share <= 0.0):
+        memory = self.settings.noise_memory
+        if memory <= 0.0 or (self.settings.curvature_noise_share <= 0.0
+                             and self.settings.filter_noise_share <= 0.0):
             return
         if z is None:
             self._last_errors = []
             return
-        if channel_error is not None and len(channel_error) >= 5:
+        if channel_error is not None:
             second = channel_error[2:] - 2.0 * channel_error[1:-1] + channel_error[:-2]
             second = second * math.sqrt(self._projected_share)
         else:
@@ -291,11 +296,6 @@ class SegmentEstimator:
         self._noise *= 1.0 - w
         self._noise[:6] += w * np.mean(second * second, axis=0) / 6.0
         self._noise[6] += w
-        if share0 > 0.0:
-            scale = np.ones(6)
-            scale[3:] = np.nan_to_num(1.0 / (1.0 + (self.noise_share[3:] / share0) ** 2),
-                                      nan=1.0)
-            self.feedback_scale = scale
 
     def _track_bandwidth(self, xbar_t: np.ndarray) -> None:
         memory = self.settings.bandwidth_memory
@@ -311,11 +311,28 @@ class SegmentEstimator:
         w = 1.0 - math.exp(-self._dt / memory)
         self._bandwidth *= 1.0 - w
         self._bandwidth += w * np.array([math.log(acc / vel), 1.0])
-        self._set_gains()
 
-    def _set_gains(self) -> None:
-        noise = self.noise_share if self.settings.filter_noise_share > 0.0 else None
-        self._alpha, self._beta = self.settings.gains(self._dt, self.reference_frequency, noise)
+    def _follow_noise(self, z: np.ndarray, channel_error: np.ndarray, interp: np.ndarray
+                      ) -> np.ndarray:
+        """Set this sample's feedback scale and filter gains from the noise level; returns the
+        error z (n, 6) with the projection along s blended in by the filter strength."""
+        settings = self.settings
+        share = self.noise_share
+        share0 = settings.curvature_noise_share
+        if share0 > 0.0 and self._noise[6] > 0.0:
+            scale = np.ones(6)
+            scale[3:] = np.nan_to_num(1.0 / (1.0 + (share[3:] / share0) ** 2), nan=1.0)
+            self.feedback_scale = scale
+        filtered = settings.filter_noise_share > 0.0
+        self._alpha, self._beta = settings.gains(self._dt, self.reference_frequency,
+                                                 share if filtered else None)
+        if filtered and self._noise[6] > 0.0 and self._unprojected is not interp:
+            # the projection along s by as much as the noise asks (before any noise is
+            # measured: fully, as the first samples' raw noise lingers: torsion noise_3pct
+            # 0.53 -> 2.19 % when the first two went in unprojected)
+            weight = filter_strengths(share, settings.filter_noise_share)
+            z = weight * z + (1.0 - weight) * (self._unprojected @ channel_error)
+        return z
 
     def update(self, measurement, reference_strain, reference_rate
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -328,8 +345,7 @@ class SegmentEstimator:
             raise ValueError(f"segment {self._segment.segment} was handed segment "
                              f"{measurement.segment}'s measurement")
         self._track_bandwidth(xbar_t)
-        np.minimum(self._reference_low, xbar.min(axis=0), out=self._reference_low)
-        np.maximum(self._reference_high, xbar.max(axis=0), out=self._reference_high)
+        self.widen_reference_range(xbar)
         if measurement is None:
             self._track_noise(None)
             self.adaptation_error = None
@@ -340,17 +356,7 @@ class SegmentEstimator:
         channel_error = avg @ xbar - np.asarray(measurement.strain, dtype=float)
         z = interp @ channel_error
         self._track_noise(z, channel_error if self._uniform_nodes else None)
-        if self.settings.filter_noise_share > 0.0:
-            self._set_gains()
-            if self._noise[6] > 0.0 and self._raw is not interp:
-                # the projection along s by as much as the noise asks (before any noise is
-                # measured: fully, as the first samples' raw noise lingers: torsion
-                # noise_3pct 0.53 -> 2.19 % when the first two went in unprojected)
-                weight = np.empty(6)
-                share = self.noise_share
-                for cols in (slice(0, 3), slice(3, 6)):
-                    weight[cols] = filter_strength(share[cols], self.settings.filter_noise_share)
-                z = weight * z + (1.0 - weight) * (self._raw @ channel_error)
+        z = self._follow_noise(z, channel_error, interp)
         if not self._started:
             self._e, self._e_t = z, np.zeros_like(z)
             self._started = True
