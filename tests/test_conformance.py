@@ -219,3 +219,48 @@ def test_simulator_passes(ros_domain_id, tmp_path):
     report = _run(conformance.DEFAULT_DRIVER.replace(shlex.quote(sys.executable), shlex.quote(PYTHON)),
                   ros_domain_id, tmp_path, steps=16)
     assert report.passed, report.table() + "\n" + report.driver_log
+
+
+# ---- the snapshot the checks judge (no DDS) ---------------------------------------------------
+def _harness_after_step(last_step: int, clock_steps: list[int]):
+    """A stand-in for the suite's harness: states of steps 0..last_step received, /clock of
+    ``clock_steps`` received, dt = 0.1 s."""
+    import threading
+    from types import SimpleNamespace
+
+    from soft_arm.conformance import _State
+
+    dt_ns = 100_000_000
+    states = {1: [_State(0.0, i * dt_ns, [], np.zeros(0), np.zeros(0)) for i in range(last_step + 1)]}
+    return SimpleNamespace(lock=threading.Lock(), states=states, clock=[i * dt_ns for i in clock_steps],
+                           sent={}, recorder_first_stamp={}, dt_ns=dt_ns)
+
+
+def test_snapshot_waits_for_a_clock_still_in_flight():
+    """The executor took step 5's state before step 5's /clock: the snapshot holds that /clock."""
+    import threading
+
+    from soft_arm.conformance_checks import settled_snapshot
+
+    h = _harness_after_step(5, [0, 1, 2, 3, 4])
+
+    def deliver():
+        with h.lock:
+            h.clock.append(5 * h.dt_ns)
+
+    threading.Timer(0.3, deliver).start()
+    states, clock, _, _ = settled_snapshot(h, settle_s=5.0)
+    assert clock == [i * h.dt_ns for i in range(6)]
+    assert len(states[1]) == 6
+
+
+def test_snapshot_does_not_wait_forever_for_a_clock_never_sent():
+    import time
+
+    from soft_arm.conformance_checks import settled_snapshot
+
+    h = _harness_after_step(5, [0, 1, 2, 3, 4])
+    start = time.monotonic()
+    _, clock, _, _ = settled_snapshot(h, settle_s=0.3)
+    assert 0.3 <= time.monotonic() - start < 3.0
+    assert max(clock) == 4 * h.dt_ns

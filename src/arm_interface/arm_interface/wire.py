@@ -241,8 +241,6 @@ REFERENCE_QOS = QosSpec("reliable", "transient_local", "keep_last", 1)
 #: Publisher side; rclpy's own sim-time subscription is best-effort, which matches reliable.
 #: Depth 10, not 1: a reliable writer of depth 1 may drop a sample a slow reader has not yet
 #: acknowledged when the next step's is written, and every recorded state needs its /clock.
-#: (Not the whole story: under load a conformance observer still missed one /clock with it,
-#: cause not found; see the stop-15 closing note.)
 CLOCK_QOS = QosSpec("reliable", "volatile", "keep_last", 10)
 DIAGNOSTICS_QOS = QosSpec("reliable", "volatile", "keep_last", 10)
 VISUALIZATION_QOS = QosSpec("reliable", "volatile", "keep_last", 1)

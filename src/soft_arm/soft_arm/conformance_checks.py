@@ -12,6 +12,7 @@ one rate per name or empty (the driver measures no rates).
 from __future__ import annotations
 
 import re
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,6 +44,29 @@ SILENT_SEGMENT = 3
 BAD_SEGMENTS = (1, 2)
 BAD_KINDS = ("nan", "wrong_length", "unknown_names", "stale")
 STAMP_TOLERANCE_NS = 1000  #: 1 us: stamps are integer ns of i * dt
+CLOCK_SETTLE_S = 2.0  #: how long a /clock published before the newest state may still be on its way, s
+
+
+def settled_snapshot(h, settle_s: float = CLOCK_SETTLE_S) -> tuple[dict, list, dict, dict]:
+    """(states, clock, sent, recorder_first) of the harness ``h``, the states taken first and the
+    /clock values once they reach the newest state stamp (at most ``settle_s`` later).
+
+    /clock and the states are different topics: the suite's executor may take step i's state
+    before step i's /clock, though the driver wrote the clock first. A snapshot of both at one
+    instant then judges a /clock still in flight as missing; one never sent stays missing.
+    """
+    with h.lock:
+        states = {k: list(v) for k, v in h.states.items()}
+        sent = dict(h.sent)
+        recorder_first = dict(h.recorder_first_stamp)
+    newest = max((s.stamp for v in states.values() for s in v), default=None)
+    end = time.monotonic() + settle_s
+    while True:
+        with h.lock:
+            clock = list(h.clock)
+        if newest is None or (clock and max(clock) >= newest) or time.monotonic() >= end:
+            return states, clock, sent, recorder_first
+        time.sleep(0.01)
 
 @dataclass(frozen=True)
 class CheckResult:
@@ -151,11 +175,7 @@ def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok
     """Fill ``results`` (check name -> (passed, one-line reason)) from what the harness ``h``
     (soft_arm.conformance's controllers and recorder) received from the driver ``proc``."""
     dt_ns = h.dt_ns
-    with h.lock:
-        states = {k: list(v) for k, v in h.states.items()}
-        clock = list(h.clock)
-        sent = dict(h.sent)
-        recorder_first = dict(h.recorder_first_stamp)
+    states, clock, sent, recorder_first = settled_snapshot(h)
     alive = proc.poll() is None
 
     # waits_for_subscribers
