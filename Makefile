@@ -37,6 +37,9 @@ $(STAMP): requirements.txt requirements-constraints.txt $(PACKAGING)
 	$(PIP) install -r requirements.txt -c requirements-constraints.txt
 	$(PIP) install --no-deps $(foreach p,$(PACKAGES),-e src/$(p))
 	$(PY) -c 'import arm_interface.config, soft_arm.cli, rclpy'
+	@# byte-compile the sources once: with PYTHONDONTWRITEBYTECODE set (as on these machines)
+	@# every node process would compile them again at start-up (0.1-0.25 CPU s each)
+	$(PY) -m compileall -q src >/dev/null
 	@# compile the numba rod kernel into its on-disk cache once, so that every process of a run
 	@# (the test process and each node) loads the same cached machine code
 	$(PY) -c 'from arm_interface.config import load_arm; from cosserat_sim.simulator import RodSimulator; s = RodSimulator(load_arm("hydrogel")); s.solve_static(); s.step()'

@@ -48,6 +48,46 @@ def test_hydrogel_preset_values():
     assert arm.tip_mass == 0.0
 
 
+@pytest.mark.parametrize("name", ["hydrogel", "silicone_rubber"])
+def test_tapered_bending_eigenvalue_is_the_rayleigh_quotient_of_inverse_iteration(name, monkeypatch):
+    """The tapered beam's lowest w^2 of K q = w^2 M q (numpy, no scipy at start-up) against the
+    Rayleigh quotient of 200 inverse iterations on the same matrices (error quadratic in the
+    mode's); scipy.linalg.eigh agrees to its own rounding (8e-9 measured)."""
+    import numpy as np
+    from scipy.linalg import eigh
+
+    from arm_interface import description
+
+    captured = {}
+    solve = description._lowest_generalized_eigenvalue
+
+    def capture(k, m):
+        captured["k"], captured["m"] = k, m
+        return solve(k, m)
+
+    monkeypatch.setattr(description, "_lowest_generalized_eigenvalue", capture)
+    frequency = description.first_bending_frequency.__wrapped__(load_arm(name))
+    k, m = captured["k"], captured["m"]
+    q = np.ones(len(k))
+    for _ in range(200):
+        q = np.linalg.solve(k, m @ q)
+        q /= np.linalg.norm(q)
+    reference = (q @ k @ q) / (q @ m @ q)
+    assert solve(k, m) == pytest.approx(reference, rel=1e-10)
+    assert frequency == pytest.approx(math.sqrt(reference) / (2 * math.pi), rel=1e-10)
+    assert eigh(k, m, eigvals_only=True, subset_by_index=[0, 0])[0] == pytest.approx(reference, rel=1e-7)
+
+
+def test_nearly_uniform_arm_meets_the_cantilever_formula():
+    """The finite-element path (taper 1e-9) against beta_1 L = 1.8751 of a uniform cantilever."""
+    from arm_interface import description
+
+    uniform = load_arm("hydrogel").replace(tip_radius=0.003)
+    tapered = uniform.replace(tip_radius=0.003 * (1 + 1e-9))
+    assert description.first_bending_frequency(tapered) == pytest.approx(
+        description.first_bending_frequency(uniform), rel=1e-6)
+
+
 @pytest.mark.parametrize("name, density, modulus", [
     ("silicone_paper", 2330.0, 188e9),   # the paper's Table I (crystalline silicon's values)
     ("silicone_rubber", 1100.0, 1.5e6),

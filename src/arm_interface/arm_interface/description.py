@@ -229,8 +229,6 @@ def first_bending_frequency(arm: ArmDescription, n_elements: int = 40) -> float:
         EI, rhoA = E * 0.25 * math.pi * r**4, rho * math.pi * r**2
         omega = CANTILEVER_BETA1_L**2 * math.sqrt(EI / (rhoA * arm.length**4))
         return omega / (2.0 * math.pi)
-    from scipy.linalg import eigh
-
     h = arm.length / n_elements
     ndof = 2 * (n_elements + 1)
     K = np.zeros((ndof, ndof))
@@ -255,8 +253,20 @@ def first_bending_frequency(arm: ArmDescription, n_elements: int = 40) -> float:
         K[idx, idx] += ke
         M[idx, idx] += me
     free = slice(2, ndof)
-    w2 = eigh(K[free, free], M[free, free], eigvals_only=True, subset_by_index=[0, 0])[0]
-    return math.sqrt(w2) / (2.0 * math.pi)
+    return math.sqrt(_lowest_generalized_eigenvalue(K[free, free], M[free, free])) / (2.0 * math.pi)
+
+
+def _lowest_generalized_eigenvalue(stiffness: np.ndarray, mass: np.ndarray) -> float:
+    """Lowest w^2 of K q = w^2 M q (K and M symmetric positive definite): 1 / the largest
+    eigenvalue of L^-1 M L^-T, L L^T = K. The largest eigenvalue of the inverse problem carries
+    a rounding error relative to itself; the smallest of the direct one (scipy.linalg.eigh's)
+    one relative to the largest, which the beam's spread of 1e8 makes 8e-9 here against 1e-12
+    (the Rayleigh quotient of inverse iteration is the reference; tests/test_config.py). And
+    scipy.linalg cost every node process 0.43 CPU s to import at start-up."""
+    lower = np.linalg.cholesky(stiffness)
+    half = np.linalg.solve(lower, mass)  # L^-1 M; its transpose is M L^-T (M symmetric)
+    reduced = np.linalg.solve(lower, half.T)
+    return 1.0 / float(np.linalg.eigvalsh(0.5 * (reduced + reduced.T))[-1])
 
 
 @dataclass(frozen=True)
