@@ -220,8 +220,8 @@ def _check_span_mean_and_no_backbone(out, m: dict, tmp_path) -> None:
 
 def _check_channels_equal_nodes(out) -> None:
     """Full sensing: on the samples without a gap, the channel scorer gives the in-process
-    metrics (soft_arm.experiment.scored_metrics, node by node) to 1e-12."""
-    from soft_arm.experiment import scored_metrics
+    metrics (soft_arm.metrics.scored_metrics, node by node) to 1e-12."""
+    from soft_arm.metrics import scored_metrics
     from soft_arm.report import read_series
     from soft_arm.sensed_metrics import channel_reference, sensed_metrics
 

@@ -32,12 +32,13 @@ def messages(bag: Path, skips: Skips):
     import yaml
     from rclpy.serialization import deserialize_message
 
+    from arm_interface.config import parse_yaml
     from cosserat_sim.ros.bag_writer import BagError, _bag_file, _scan, _Scan, message_class
 
     bag_dir, mcap_file = _bag_file(bag)
     has_metadata = True
     try:
-        info = yaml.safe_load((bag_dir / "metadata.yaml").read_text())
+        info = parse_yaml((bag_dir / "metadata.yaml").read_text())
         has_metadata = isinstance(info, dict) and "rosbag2_bagfile_information" in info
     except (OSError, yaml.YAMLError):
         has_metadata = False

@@ -527,8 +527,10 @@ class Launch:
         as many backbones when the simulator finished; one line each, said here."""
         import yaml
 
+        from arm_interface.config import parse_yaml
+
         try:
-            meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+            meta = parse_yaml((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
             counts = {t["topic_metadata"]["name"]: int(t["message_count"])
                       for t in meta["topics_with_message_count"]}
         except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError) as exc:

@@ -1,4 +1,5 @@
-"""Tracking metrics (DESIGN.md section 5): NRMSE per spatial node, averaged over nodes.
+"""Tracking metrics (DESIGN.md section 5): NRMSE per spatial node, averaged over nodes, and the
+metrics of one run (scored_metrics: live in soft_arm.experiment, from a bag in soft_arm.report).
 
 NRMSE of one component at one node = RMSE over the run / (max - min of that node's reference);
 the scenario's figure is the mean over the nodes whose reference range is non-zero.
@@ -6,10 +7,16 @@ the scenario's figure is the mean over the nodes whose reference range is non-ze
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from arm_interface.wire import ACTUATION_COMPONENTS, STRAIN_COMPONENTS  # noqa: F401 (re-export)
+
+from .shape import off_axis_rms, shape_metrics
+
+if TYPE_CHECKING:
+    from arm_interface.description import ArmDescription
 
 #: a reference range below this (in strain units, 1 or 1/m) counts as constant
 RANGE_FLOOR = 1e-12
@@ -86,4 +93,43 @@ def nrmse_by_segment(strain: np.ndarray, reference: np.ndarray, nodes: np.ndarra
         sel = segments == k
         out[int(k)] = {c: v.mean_percent
                        for c, v in nrmse(strain[:, sel], reference[:, sel], nodes[sel]).items()}
+    return out
+
+
+def scored_metrics(time, strain, reference, positions, quaternions, mass, arm: "ArmDescription",
+                   scenario, settling_time: float) -> dict:
+    """The tracking metrics of one run, live or from a bag.
+
+    time (T,) s with t_0 = time[0] the initial condition (not scored); strain, reference
+    (T, N+1, 6); positions (T, N+1, 3) m; quaternions (T, N+1, 4) or (T, 4) of the tip, or None;
+    mass (T,) kg or None; settling_time s. Returns nrmse_percent (after settling_time, the paper's
+    metric), nrmse_percent_whole_run, per node and per segment (after settling), shape (after
+    settling) and shape_whole_run, off_axis_rms (after settling), mass_drift_relative.
+    """
+    nodes = np.arange(1, arm.n_nodes + 1)
+    time = np.asarray(time, dtype=float)
+    controlled = slice(1, None)
+    scored = np.flatnonzero(time[1:] >= time[0] + settling_time - 1e-9 * arm.dt) + 1
+    if scored.size == 0:
+        raise ValueError(f"no samples after the settling time {settling_time} s (the run ends "
+                         f"at {time[-1]} s)")
+    x, ref = strain[:, controlled], reference[:, controlled]
+    whole = nrmse(x[1:], ref[1:], nodes)
+    per = nrmse(x[scored], ref[scored], nodes)
+    seg = nrmse_by_segment(x[scored], ref[scored], nodes, arm.segment_of_node)
+    out = {
+        "nrmse_percent": {c: v.mean_percent for c, v in per.items()},
+        "nrmse_percent_whole_run": {c: v.mean_percent for c, v in whole.items()},
+        "nrmse_percent_per_node": {c: v.as_dict()["per_node_percent"] for c, v in per.items()},
+        "nrmse_percent_per_segment": {str(k): v for k, v in seg.items()},
+        "off_axis_rms": off_axis_rms(x[scored], ref[scored]),
+    }
+    if quaternions is not None and scenario is not None:
+        out["shape"] = shape_metrics(scenario, time[scored], positions[scored],
+                                     np.asarray(quaternions)[scored])
+        out["shape_whole_run"] = shape_metrics(scenario, time[1:], positions[1:],
+                                               np.asarray(quaternions)[1:])
+    if mass is not None:
+        m = np.asarray(mass, dtype=float)
+        out["mass_drift_relative"] = float(np.max(np.abs(m - m[0])) / m[0])
     return out

@@ -56,7 +56,7 @@ def scored_scenario(series: BagSeries):
 
 def metrics_from_series(series: BagSeries) -> dict:
     """metrics.json content from a bag, the same metrics as an in-process run's
-    (soft_arm.experiment.scored_metrics) when the bag holds the scenario: NRMSE against the
+    (soft_arm.metrics.scored_metrics) when the bag holds the scenario: NRMSE against the
     paper's reference after the settling time and over the whole run, shape, off-axis, mass
     drift. Without it: NRMSE against the recorded reference over the samples where both exist.
 
@@ -92,7 +92,7 @@ def metrics_from_series(series: BagSeries) -> dict:
 
 def _node_metrics(series: BagSeries, scenario) -> tuple[dict, np.ndarray]:
     """(metrics, scored rows) of a bag with every node's state at every sample."""
-    from .experiment import scored_metrics
+    from .metrics import scored_metrics
 
     nodes = np.arange(1, series.n_nodes + 1)
     full = np.isfinite(series.strain[:, 1:]).all(axis=(1, 2))
@@ -188,7 +188,7 @@ def _shape(series: BagSeries, scenario, rows: np.ndarray, settling: float) -> di
     have = np.isfinite(p).all(axis=(1, 2)) & np.isfinite(q).all(axis=(1, 2))
     have[0] = False  # t_0 is the initial condition
     dt = float((series.description or {}).get("dt", 0.0) or 0.0)
-    window = time >= time[0] + settling - 1e-9 * dt  # as soft_arm.experiment.scored_metrics
+    window = time >= time[0] + settling - 1e-9 * dt  # as soft_arm.metrics.scored_metrics
     window[0] = False
     scored = have & window
     if not scored.any():

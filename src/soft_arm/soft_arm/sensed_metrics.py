@@ -106,7 +106,7 @@ def sensed_metrics(time: np.ndarray, measured: np.ndarray, reference: np.ndarray
     time (T,) s, time[0] = t_0 the initial condition (never scored); measured, reference
     (T, C, 6) per channel (NaN: no sample); channels (C,) (segment, first, last); settling_time
     s skipped by the scored metrics; dt s (the tolerance of the settling boundary, as
-    soft_arm.experiment.scored_metrics). Returns nrmse_percent (after settling_time),
+    soft_arm.metrics.scored_metrics). Returns nrmse_percent (after settling_time),
     nrmse_percent_whole_run, nrmse_percent_per_channel, nrmse_percent_per_segment (after
     settling), off_axis_rms (after settling) and scored_samples_per_channel.
     """

@@ -37,6 +37,8 @@ from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from arm_interface.config import parse_yaml
+
 ROSBAG2_VERSION = 9
 LIBRARY = "soft-arm bag_writer"
 SEPARATOR = "=" * 80
@@ -452,7 +454,7 @@ def _bag_file(path: str | os.PathLike) -> tuple[Path, Path]:
     meta = p / "metadata.yaml"
     if meta.is_file():
         try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            info = parse_yaml(meta.read_text())["rosbag2_bagfile_information"]
             files = [p / Path(f).name for f in info["relative_file_paths"]]
             files = [f for f in files if f.suffix == ".mcap" and f.is_file()]
             if len(files) == 1:
@@ -576,7 +578,7 @@ def _write_repaired(mcap_file: Path, tmp: Path, scan: _Scan,
                     schema_ids[sc.id] = writer.register_schema(sc.name, sc.encoding, sc.data)
                 cid = writer.register_channel(ch.topic, ch.message_encoding, schema_ids[sc.id], ch.metadata)
                 qos_text = ch.metadata.get("offered_qos_profiles", "")
-                qos = yaml.safe_load(qos_text) if qos_text else ""
+                qos = parse_yaml(qos_text) if qos_text else ""
                 t = topics[m.channel_id] = _Topic(ch.topic, sc.name, cid, qos or "")
             writer.add_message(t.channel_id, m.log_time, m.data, m.publish_time, m.sequence)
             t.count += 1
