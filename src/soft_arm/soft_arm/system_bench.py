@@ -17,6 +17,9 @@ each a separate process over DDS), bending on the hydrogel preset (N = 80 by def
   ``lockstep_floor_ratio`` (and ``lockstep_floor_ratio_no_recorder``): the real system's rate
   over the floor's, from the runs of the same benchmark (each floor run just before its
   counterpart, so both see about the same load).
+- ``cpu_ms_per_step`` in each lockstep and floor figure: the CPU time per step of the run's
+  driver, recorder, reference node and controllers (each and together), their total and the
+  cores it keeps busy (soft_arm.process_cpu: /proc/<pid>/stat sampled while it steps).
 - ``soak_rss_growth_mb``: a 20,000-step lockstep run; the resident set (VmRSS of
   /proc/<pid>/status) of every process after warm-up and at the end (the last sample, every
   0.2 s, while every process is still up: within one progress period, 0.5 s, of the last step);
@@ -38,6 +41,7 @@ import time
 from pathlib import Path
 
 from .launcher import Launch, LaunchResult, LaunchSettings
+from .process_cpu import ChildCpuSampler
 
 #: lockstep steps of the throughput runs, real-time sim seconds, soak steps and warm-up step
 FULL = {"lockstep_steps": 2000, "realtime_s": 60.0, "soak_steps": 20000, "soak_warmup": 2000}
@@ -144,10 +148,12 @@ class _RssSampler:
 
 def lockstep_figures(steps: int, record: bool, root: Path) -> dict:
     load_before = load_average()
-    result = Launch(_settings(root / ("lockstep" if record else "lockstep_norec"), steps=steps,
-                              record=record)).run()
+    with ChildCpuSampler() as cpu:
+        result = Launch(_settings(root / ("lockstep" if record else "lockstep_norec"), steps=steps,
+                                  record=record)).run()
     done, wall, rate, _ = _check(result, "lockstep run")
     return {"value": rate, "steps": done, "wall_s": wall, "recorder": record,
+            "cpu_ms_per_step": cpu.per_step(rate, wall),
             "load_average_before": load_before, "load_average_after": load_average()}
 
 
@@ -157,8 +163,9 @@ def floor_figures(steps: int, record: bool, root: Path) -> dict:
     from .floor.run import FloorSettings, run_floor
 
     load_before = load_average()
-    result = run_floor(FloorSettings(steps=steps, record=record, domain_id=_domain_id(),
-                                     out=root / ("floor" if record else "floor_norec")))
+    with ChildCpuSampler() as cpu:
+        result = run_floor(FloorSettings(steps=steps, record=record, domain_id=_domain_id(),
+                                         out=root / ("floor" if record else "floor_norec")))
     driver = result.driver or {}
     bad = {n: c for n, c in result.exit_codes.items() if c != 0}
     if result.driver_code != 0 or driver.get("steps_per_s") is None or bad:
@@ -166,6 +173,7 @@ def floor_figures(steps: int, record: bool, root: Path) -> dict:
                            f"{driver.get('error', 'no result')}; logs in {result.logs})")
     return {"value": driver["steps_per_s"], "steps": driver["steps"], "wall_s": driver["wall_s"],
             "recorder": record, "recorder_stalls": driver["recorder_stalls"],
+            "cpu_ms_per_step": cpu.per_step(driver["steps_per_s"], driver["wall_s"]),
             "load_average_before": load_before, "load_average_after": load_average()}
 
 
