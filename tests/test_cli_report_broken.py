@@ -354,3 +354,26 @@ def test_repair_bag_on_a_full_disk_leaves_the_bag_as_it_was(tmp_path, capsys, mo
     assert mcap.read_bytes() == before
     monkeypatch.undo()
     assert cli_main(["repair-bag", str(bag)]) == 0  # with room on the disk it works
+
+
+@pytest.mark.parametrize("lost_clock, mode, lacking", [
+    ((), "lockstep", []),
+    ((7,), "lockstep", [f"{wire.CLOCK_TOPIC}: {N_STEPS} of {N_STEPS + 1}"]),
+    ((7,), "realtime", []),  # a real-time run's /clock is not held to every step
+])
+def test_launcher_holds_a_lockstep_bag_to_a_clock_per_step(tmp_path, lost_clock, mode, lacking):
+    """`soft-arm launch`'s completeness check: in lockstep every step's /clock is in the bag."""
+    from rosgraph_msgs.msg import Clock
+
+    from soft_arm.launcher import Launch, LaunchSettings
+
+    def clock(bag, i, t_ns):
+        bag.add_topic(wire.CLOCK_TOPIC, "rosgraph_msgs/msg/Clock")
+        if i not in lost_clock:
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 10**9)
+            bag.write_message(wire.CLOCK_TOPIC, msg, 9 + 2 * i)
+
+    write_run(tmp_path / "bag", extra=clock)
+    launch = Launch(LaunchSettings(mode=mode, namespace="/arm", quiet=True))
+    assert launch._check_complete(tmp_path / "bag", N_SEG, N_STEPS, 0) == lacking

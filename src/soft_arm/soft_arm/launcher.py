@@ -524,7 +524,9 @@ class Launch:
     def _check_complete(self, bag: Path, n_segments: int, n_steps: int,
                         sim_code: int | None) -> list[str]:
         """What the bag lacks (empty: complete): every segment's n_steps + 1 state samples and
-        as many backbones when the simulator finished; one line each, said here."""
+        as many backbones when the simulator finished, and in lockstep as many /clock messages
+        (the simulator waits for the recorder's /clock reader and publishes /clock every step:
+        none may be missing); one line each, said here."""
         import yaml
 
         from arm_interface.config import parse_yaml
@@ -545,6 +547,11 @@ class Launch:
         topics = [wire.state_topic(k, self.s.namespace) for k in range(1, n_segments + 1)]
         if self.s.driver is None:
             topics.append(wire.backbone_topic(self.s.namespace))
+        if self.s.driver is None and self.s.mode == "lockstep" and counts.get(wire.CLOCK_TOPIC, 0) < want:
+            # not a sensor's: a real-time drop never explains it
+            line = f"{wire.CLOCK_TOPIC}: {counts.get(wire.CLOCK_TOPIC, 0)} of {want}"
+            self._say(f"incomplete bag: {line}")
+            return [line]
         short = [f"{t}: {counts.get(t, 0)} of {want}" for t in topics if counts.get(t, 0) < want]
         extra = [f"{t}: {counts[t]}" for t in topics if counts.get(t, 0) > want]
         if extra:  # not a loss: someone else published there too (see /diagnostics)
