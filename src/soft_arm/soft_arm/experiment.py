@@ -316,8 +316,7 @@ class ClosedLoop:
         if self.sensors is not None or self.estimators is not None:
             return self._step_realistic(strain, rate, ref_next)
         implicit = self.settings.timing == "implicit"
-        for k, ctl in enumerate(self.controllers, start=1):
-            rows = np.asarray(ctl.nodes)
+        for k, (ctl, (_, rows)) in enumerate(zip(self.controllers, self._slices), start=1):
             if k == self.settings.fail_segment:
                 self.offset[rows] = 0.0
                 self.strain_gain[rows] = 0.0
