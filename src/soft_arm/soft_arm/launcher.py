@@ -545,14 +545,15 @@ class Launch:
             return []  # the run stopped early: the report says where
         want = n_steps + 1
         topics = [wire.state_topic(k, self.s.namespace) for k in range(1, n_segments + 1)]
+        lost_clock = []
         if self.s.driver is None:
             topics.append(wire.backbone_topic(self.s.namespace))
-        if self.s.driver is None and self.s.mode == "lockstep" and counts.get(wire.CLOCK_TOPIC, 0) < want:
-            # not a sensor's: a real-time drop never explains it
-            line = f"{wire.CLOCK_TOPIC}: {counts.get(wire.CLOCK_TOPIC, 0)} of {want}"
-            self._say(f"incomplete bag: {line}")
-            return [line]
+            if self.s.mode == "lockstep" and counts.get(wire.CLOCK_TOPIC, 0) < want:
+                lost_clock = [f"{wire.CLOCK_TOPIC}: {counts.get(wire.CLOCK_TOPIC, 0)} of {want}"]
         short = [f"{t}: {counts.get(t, 0)} of {want}" for t in topics if counts.get(t, 0) < want]
+        if lost_clock:  # no sensor drop explains a missing /clock: lost, with whatever else is short
+            self._say("incomplete bag: " + "; ".join(lost_clock + short))
+            return lost_clock + short
         extra = [f"{t}: {counts[t]}" for t in topics if counts.get(t, 0) > want]
         if extra:  # not a loss: someone else published there too (see /diagnostics)
             self._say(f"more than {want} messages on " + "; ".join(extra))
