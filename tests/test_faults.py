@@ -638,6 +638,18 @@ def rogue_main(argv: list[str]) -> int:
         pubs[k].publish(msg)
         sent[k] += 1
 
+    # The simulator's start-up waits for an observer's state subscriptions, not for its command
+    # writers: a 40-step run is over in a fraction of a second, and a rogue whose commands had
+    # not matched by then sent nothing (seen: 0 rejections, one clean-clone run in five). So
+    # subscribe only once every command writer has matched each reader it sees, the simulator's
+    # among them (as soft_arm.floor's twin controllers do).
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and not all(
+            any(info.node_name == "simulator" for info in node.get_subscriptions_info_by_topic(
+                wire.command_topic(k)))
+            and pub.get_subscription_count() >= node.count_subscribers(wire.command_topic(k))
+            for k, pub in pubs.items() if plan[k] not in ("future_state", "reference")):
+        time.sleep(0.05)
     for k in range(1, 9):  # every state topic: the simulator's start-up handshake waits for it
         node.create_subscription(JointState, wire.state_topic(k),
                                  (lambda m, k=k: on_state(k, m)),
