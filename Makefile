@@ -22,7 +22,17 @@ TESTS ?= tests
 
 .PHONY: venv test demo bench reproduce constraints clean distclean
 
-venv: $(STAMP)
+# the controllers' law compiled ahead of time (segment_controller.law_kernel): a controller
+# process then starts without importing numba; without a C compiler it says so and the
+# controllers compile the law just in time instead (the same floats)
+LAW_KERNEL := src/segment_controller/segment_controller/law_kernel.py
+LAW_KERNEL_STAMP := $(VENV)/.law-kernel-built
+
+venv: $(STAMP) $(LAW_KERNEL_STAMP)
+
+$(LAW_KERNEL_STAMP): $(LAW_KERNEL) $(STAMP)
+	-$(PY) -m segment_controller.law_kernel
+	touch $@
 
 $(STAMP): requirements.txt requirements-constraints.txt $(PACKAGING)
 	@command -v $(PYTHON) >/dev/null 2>&1 || { \
@@ -85,4 +95,4 @@ clean:
 	find src -maxdepth 2 -name '*.egg-info' -type d -prune -exec rm -rf {} +
 
 distclean: clean
-	rm -rf $(VENV)
+	rm -rf $(VENV) src/segment_controller/segment_controller/_law_kernel_aot*.so

@@ -65,6 +65,8 @@ CASES = [
     ("ctl-segment-missing", CONTROLLER, [], "segment", "missing"),
     ("ctl-negative-gain", CONTROLLER, ["-p", "segment:=1", "-p", "v2:=-0.5"], "v2", ">= 0"),
     ("ctl-unknown-gains", CONTROLLER, ["-p", "segment:=1", "-p", "gains:=fast"], "gains", "paper"),
+    ("ctl-unknown-law-backend", CONTROLLER, ["-p", "segment:=1", "-p", "law_backend:=fortran"],
+     "law_backend", "python, compiled"),
     ("ctl-negative-adaptation-time", CONTROLLER,
      ["-p", "segment:=1", "-p", "adaptation_time:=-8.0"], "adaptation_time", ">= 0"),
     ("ctl-negative-filter-noise-share", CONTROLLER,

@@ -74,6 +74,10 @@ if TYPE_CHECKING:
 
 TIMINGS: tuple[str, ...] = ("sampled", "implicit")
 REFERENCE_RATES: tuple[str, ...] = ("bdf", "analytic")
+#: how command() does the bare law's arithmetic: "python" (numpy) or "compiled"
+#: (segment_controller.law_kernel, numba: the same floats, a few us instead of about 60 per
+#: step; importing numba costs the process about 0.85 CPU s once)
+LAW_BACKENDS: tuple[str, ...] = ("python", "compiled")
 UNDEFORMED_STRAIN = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
@@ -226,6 +230,15 @@ def _same_strain(sample: _Sample, strain: np.ndarray) -> bool:
         sample.strain, strain)
 
 
+def _contiguous(a) -> np.ndarray:
+    """A C-contiguous, aligned float64 array of ``a`` (itself when it is one: the compiled
+    backend's inputs; views on received bytes are often unaligned)."""
+    if (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+            and a.flags.aligned):
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
 def _is_segment_reference(value) -> bool:
     """A reference_gen SegmentReference (checked by name: the law does not import reference_gen)."""
     cls = type(value)
@@ -252,13 +265,15 @@ class SegmentController:
 
     def __init__(self, segment: SegmentDescription, gains: ControlGains,
                  timing: str = "sampled", reference_rate: str = "bdf",
-                 options: LawOptions | None = None) -> None:
+                 options: LawOptions | None = None, law_backend: str = "python") -> None:
         if not isinstance(segment, SegmentDescription):
             raise TypeError(f"segment must be a SegmentDescription, got {type(segment).__name__}")
         if not isinstance(gains, ControlGains):
             raise TypeError(f"gains must be ControlGains, got {type(gains).__name__}")
         if timing not in TIMINGS:
             raise ValueError(f"timing must be one of {TIMINGS}, got {timing!r}")
+        if law_backend not in LAW_BACKENDS:
+            raise ValueError(f"law_backend must be one of {LAW_BACKENDS}, got {law_backend!r}")
         if reference_rate not in REFERENCE_RATES:
             raise ValueError(f"reference_rate must be one of {REFERENCE_RATES}, got "
                              f"{reference_rate!r}")
@@ -316,6 +331,16 @@ class SegmentController:
         self._adaptation = (FeedforwardAdaptation(options.adaptation_time, segment.dt,
                                                   self._gain_p, self._gain_i)
                             if options.adaptation_time > 0.0 else None)
+        self._law_backend = law_backend
+        self._kernel = None
+        if law_backend == "compiled" and timing == "sampled":
+            from . import law_kernel
+
+            self._kernel, self._kernel_build = law_kernel.load()
+            self._kernel_bdf = np.array([self._bdf.c0, self._bdf.c1, self._bdf.c2,
+                                         self._bdf.d1])
+            self._kernel_gains = np.empty((5, 6))
+            self._refresh_kernel_gains()
 
     def set_feedback_scale(self, scale) -> None:
         """Scale the feedback by g (6,), 0 < g <= 1 per component, from now on: p and v, and the
@@ -333,6 +358,16 @@ class SegmentController:
         self._matrices_cache = None
         if self._adaptation is not None:
             self._adaptation.set_loop(self._gain_p, self._gains.integral * g)
+        if self._kernel is not None:
+            self._refresh_kernel_gains()
+
+    def _refresh_kernel_gains(self) -> None:
+        """The compiled backend's gain rows: p, v, i, km and the integral's dt * g, each as
+        the Python law forms them."""
+        rows = self._kernel_gains
+        rows[0], rows[1], rows[2], rows[3] = (self._gain_p, self._gain_v, self._gain_i,
+                                              self._gain_km)
+        rows[4] = self._segment.dt * self._feedback_scale
 
     @property
     def feedback_scale(self) -> np.ndarray:
@@ -364,6 +399,17 @@ class SegmentController:
     @property
     def reference_rate(self) -> str:
         return self._reference_rate
+
+    @property
+    def law_backend(self) -> str:
+        """"python" or "compiled" (LAW_BACKENDS)."""
+        return self._law_backend
+
+    @property
+    def law_build(self) -> str:
+        """How command() computes the bare law: "python", or "compiled (ahead-of-time)" /
+        "compiled (just-in-time)" (law_kernel.load)."""
+        return "python" if self._kernel is None else f"compiled ({self._kernel_build})"
 
     @property
     def history_restarts(self) -> int:
@@ -500,7 +546,9 @@ class SegmentController:
     def measured_area_scale(strain: np.ndarray) -> np.ndarray:
         """(n,) A/A0 = 1/|v| of an incompressible section from a measured strain (n, 6)."""
         v = np.asarray(strain, dtype=float)[:, :3]
-        return 1.0 / np.sqrt(np.einsum("ij,ij->i", v, v))
+        # a reduction over a contiguous (n, 3) adds in order, (vx^2 + vy^2) + vz^2, as the
+        # compiled backend does (einsum's order depends on the memory layout)
+        return 1.0 / np.sqrt(np.add.reduce(v * v, axis=1))
 
     def _law(self, feedforward, feedback, area_scale) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(offset, strain_gain, rate_gain) with the feedforward terms from ``feedforward``, the
@@ -625,6 +673,10 @@ class SegmentController:
         if reference_next.t < reference_now.t - self._time_tolerance:
             raise ValueError(f"reference_next (t = {reference_next.t} s) is before reference_now "
                              f"(t = {reference_now.t} s)")
+        if self._kernel is not None and self._plain and self._reference_rate == "bdf":
+            actuation = self._compiled_command(x, xt, reference_now, reference_next, integrate)
+            if actuation is not None:
+                return actuation
         if self._reference_rate == "bdf":
             try:
                 self._rate(reference_now)
@@ -641,6 +693,40 @@ class SegmentController:
         offset, strain_gain, rate_gain = self._law(reference_next, reference_now, area)
         a = offset - strain_gain * x - rate_gain * xt
         return self._actuate(a, reference_next, area, before if integrate else None, x)
+
+    def _compiled_command(self, x, xt, reference_now, reference_next, integrate
+                          ) -> np.ndarray | None:
+        """command() of the bare law through law_kernel when the history is in its steady
+        state: its newest sample is reference_now and reference_next is one dt later (what
+        _rate would then append). None otherwise: the Python path handles starts, restarts
+        and repeats."""
+        history = self._history
+        tol = self._time_tolerance
+        if not history:
+            return None
+        last = history[-1]
+        now_strain = np.asarray(reference_now.strain, dtype=float)
+        if (abs(last.t - reference_now.t) > tol or abs(reference_next.t - last.t
+                                                        - self._segment.dt) > tol
+                or not _same_strain(last, now_strain)):
+            return None
+        next_strain = _contiguous(reference_next.strain)
+        previous = history[-2].strain if len(history) >= 2 else last.strain
+        add = integrate and reference_now.t > self._integrated_until + tol
+        rate = np.empty((self.n_nodes, 6))
+        out = np.empty((self.n_nodes, 6))
+        self._kernel(
+            _contiguous(x), _contiguous(xt), last.strain, last.rate, previous, next_strain,
+            _contiguous(reference_next.strain_accel), self._stiffness0, self._inertia0,
+            self._kernel_gains, self._kernel_bdf, float(self._segment.damping_time),
+            self.actuation_model == "active_stress", self._has_acceleration_gain, add,
+            self._error_integral, rate, out)
+        if add:
+            self._integrated_until = float(reference_now.t)
+        history.append(_Sample(reference_next.t, next_strain.copy(), rate,
+                               None if next_strain.flags.writeable else next_strain))
+        del history[:-3]
+        return out
 
     def set_actuator_estimate(self, actuation) -> None:
         """Set the lag model's actuator output a_hat (n, 6), N and N m (e.g. the actuation

@@ -28,8 +28,8 @@ from cosserat_sim.sensors import SegmentMeasurement, SensorModel, SensorSettings
 from cosserat_sim.simulator import RodSimulator
 from reference_gen.scenarios import DEFAULT_RAMP_TIME, SCENARIOS, SegmentReference, get_scenario
 from segment_controller.estimation import EstimatorSettings, SegmentEstimator
-from segment_controller.law import (DEFAULT_GAINS, GAIN_PRESETS, ControlGains, LawOptions,
-                                    SegmentController)
+from segment_controller.law import (DEFAULT_GAINS, GAIN_PRESETS, LAW_BACKENDS, ControlGains,
+                                    LawOptions, SegmentController)
 
 from .metrics import default_settling_time, scored_metrics
 
@@ -61,6 +61,10 @@ class RunSettings:
     actuators: ActuatorSettings | None = None  #: actuator model between commands and plant
     estimator: EstimatorSettings | None = None  #: each controller's local estimator
     law_options: LawOptions | None = None  #: the controllers' actuator knowledge (lag, limits)
+    #: how the controllers compute the bare sampled law (segment_controller.law.LAW_BACKENDS):
+    #: the same floats either way; compiled is the faster, and this process has numba loaded
+    #: for the plant already
+    law_backend: str = "compiled"
     #: the true arm (preset or YAML; None: the controllers' arm) and scale factors on its E, tau
     #: (its damping time, resolved before E and rho are scaled) and rho. The controllers keep
     #: the nominal ``arm``.
@@ -74,6 +78,9 @@ class RunSettings:
             raise ValueError(f"unknown scenario {self.scenario!r}; expected one of {SCENARIOS}")
         if self.timing not in TIMINGS:
             raise ValueError(f"unknown timing {self.timing!r}; expected one of {TIMINGS}")
+        if self.law_backend not in LAW_BACKENDS:
+            raise ValueError(f"unknown law_backend {self.law_backend!r}; expected one of "
+                             f"{LAW_BACKENDS}")
         if self.duration is not None and not self.duration > 0:
             raise ValueError(f"duration must be > 0 s, got {self.duration}")
         if self.initial not in INITIAL_CONDITIONS:
@@ -206,7 +213,8 @@ class ClosedLoop:
             if settings.mismatched else self.arm
         self.sim = RodSimulator(self.plant_arm)
         self.controllers = [SegmentController(self.arm.segment(k), settings.gains, settings.timing,
-                                              options=settings.law_options)
+                                              options=settings.law_options,
+                                              law_backend=settings.law_backend)
                             for k in range(1, self.arm.n_segments + 1)]
         self.sensors = None if settings.sensors is None else SensorModel(
             settings.sensors, [c.nodes for c in self.controllers])

@@ -11,9 +11,10 @@ started mid-run to replace a failed controller) and restarts the same way after 
 sample stamps: BDF reference history at rest on the current reference, error integral zero.
 
 Parameters: ``segment`` (1..n_segments), the gains ``p1 v1 p2 v2 km1 km2 i1 i2``,
-``reference_rate`` (bdf | analytic) and the arm parameters (arm_interface.ros_params.
-ARM_PARAMETERS: arm, actuation, n_nodes, dt, tip_radius, namespace: the controller's model of the
-arm). It never reads its clock (everything is keyed on the state stamps), so it runs without
+``reference_rate`` (bdf | analytic), ``law_backend`` (compiled | python: the same floats,
+segment_controller.law_kernel; default compiled) and the arm parameters
+(arm_interface.ros_params.ARM_PARAMETERS: arm, actuation, n_nodes, dt, tip_radius, namespace:
+the controller's model of the arm). It never reads its clock (everything is keyed on the state stamps), so it runs without
 ``use_sim_time``: a /clock subscription would only wake it once more per step.
 ``answer_deadline_s`` (s, default 0 = off; soft-arm launch sets the sample period dt in real-time
 mode): the integral skips a sample whose answer this process estimates to go out late
@@ -74,7 +75,7 @@ from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader, all_fi
 from reference_gen.scenarios import SegmentReference
 from segment_controller.deadline import DeadlineMonitor
 from segment_controller.estimation import EstimatorSettings, SegmentEstimator
-from segment_controller.law import LawOptions, SegmentController
+from segment_controller.law import LAW_BACKENDS, LawOptions, SegmentController
 from segment_controller.ros import declare_gain_parameters
 
 #: a stamp and a reference sample time match within this (ns): stamps are round(t * 1e9)
@@ -190,6 +191,10 @@ class SegmentControllerNode(Node):
         if timing != "sampled":
             raise ParameterError("timing", f"expected 'sampled' over the wire, got {timing!r}")
         reference_rate = declare_typed(self, "reference_rate", "bdf")
+        law_backend = declare_typed(self, "law_backend", "compiled")
+        if law_backend not in LAW_BACKENDS:
+            raise ParameterError("law_backend", f"expected one of {', '.join(LAW_BACKENDS)}, got "
+                                                f"{law_backend!r}")
         self.params = declare_arm_parameters(self)
         arm = arm_from_parameters(self.params)
         if not 1 <= self.segment_index <= arm.n_segments:
@@ -199,7 +204,8 @@ class SegmentControllerNode(Node):
                 f"{self.segment_index}")
         # the only part of the arm this controller is given: its own sections
         self.controller = SegmentController(arm.segment(self.segment_index), gains, "sampled",
-                                            reference_rate, options=self._declare_law_options())
+                                            reference_rate, options=self._declare_law_options(),
+                                            law_backend=law_backend)
         self.estimator = self._declare_estimator(arm.segment(self.segment_index))
         deadline = declare_typed(self, "answer_deadline_s", 0.0, "a number >= 0 (s)")
         if not deadline >= 0.0:
@@ -230,7 +236,8 @@ class SegmentControllerNode(Node):
         self.no_reference_said = False
         self.driver = DriverWatch(self, wire.state_topic(k, ns), ns)
         self.get_logger().info(
-            f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}"
+            f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}, law "
+            f"{self.controller.law_build}"
             + ("" if self.deadline is None else
                f", answers due within {1e3 * self.deadline.deadline_s:g} ms (real time)"))
 
