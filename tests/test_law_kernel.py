@@ -83,7 +83,7 @@ def test_compiled_law_equals_python_bit_for_bit(scenario, segment, gains, actuat
 
 def test_compiled_law_takes_views_and_zero_stretch_like_numpy():
     """Unaligned, read-only views on received bytes (the controller node's rates) and a state
-    with zero stretch (A/A0 = 1/|v| = inf: numpy's value, not an exception)."""
+    with zero stretch (A/A0 = 1/|v| = inf: numpy's value, not an exception, in both)."""
     arm = load_arm("hydrogel")
     seg = arm.segment(2)
     sc = get_scenario("bending", arm)
@@ -99,7 +99,7 @@ def test_compiled_law_takes_views_and_zero_stretch_like_numpy():
     x[3, :3] = 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
         a = python.command(x, xt, r0, r1)
-    b = compiled.command(x, xt, r0, r1)
+        b = compiled.command(x, xt, r0, r1)
     assert compiled.calls == 1
     assert np.array_equal(a, b, equal_nan=True)
     assert not np.isfinite(a[3]).all() and np.isfinite(np.delete(a, 3, axis=0)).all()
@@ -135,7 +135,7 @@ def test_both_compiled_builds_agree():
     rng = np.random.default_rng(7)
     n = 10
     inputs = [rng.standard_normal((n, 6)) for _ in range(9)]
-    inputs[0][:, 2] += 1.0
+    inputs.insert(2, np.abs(rng.standard_normal(n)))  # A/A0
     gains = np.abs(rng.standard_normal((5, 6)))
     bdf = np.array([15.0, -20.0, 5.0, -0.1])
     for flags in np.ndindex(2, 2, 2):

@@ -546,9 +546,7 @@ class SegmentController:
     def measured_area_scale(strain: np.ndarray) -> np.ndarray:
         """(n,) A/A0 = 1/|v| of an incompressible section from a measured strain (n, 6)."""
         v = np.asarray(strain, dtype=float)[:, :3]
-        # a reduction over a contiguous (n, 3) adds in order, (vx^2 + vy^2) + vz^2, as the
-        # compiled backend does (einsum's order depends on the memory layout)
-        return 1.0 / np.sqrt(np.add.reduce(v * v, axis=1))
+        return 1.0 / np.sqrt(np.einsum("ij,ij->i", v, v))
 
     def _law(self, feedforward, feedback, area_scale) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(offset, strain_gain, rate_gain) with the feedforward terms from ``feedforward``, the
@@ -715,8 +713,12 @@ class SegmentController:
         add = integrate and reference_now.t > self._integrated_until + tol
         rate = np.empty((self.n_nodes, 6))
         out = np.empty((self.n_nodes, 6))
+        x = _contiguous(x)
+        # the sections by the Python law's own reduction (einsum's summation order depends on
+        # the memory layout: computed in the kernel, A/A0 would differ in the last bit)
         self._kernel(
-            _contiguous(x), _contiguous(xt), last.strain, last.rate, previous, next_strain,
+            x, _contiguous(xt), self.measured_area_scale(x), last.strain, last.rate, previous,
+            next_strain,
             _contiguous(reference_next.strain_accel), self._stiffness0, self._inertia0,
             self._kernel_gains, self._kernel_bdf, float(self._segment.damping_time),
             self.actuation_model == "active_stress", self._has_acceleration_gain, add,

@@ -2,8 +2,10 @@
 ``SegmentController(law_backend="compiled")``.
 
 ``sampled_law_step`` computes what :meth:`SegmentController.command` computes for the bare law
-(no LawOptions, BDF reference rates) at one sample: the error integral's increment, the sections
-of the measured stretch, the BDF rate of the next reference and the actuation. Its arithmetic is
+(no LawOptions, BDF reference rates) at one sample: the error integral's increment, the BDF
+rate of the next reference and the actuation, with the sections of the measured stretch (A/A0
+passed in, formed by numpy's einsum as the Python law does: its summation order depends on the
+memory layout, so a compiled sum would differ in the last bit). Its arithmetic is
 the Python law's operation for operation, in the same order, without fastmath (no reassociation,
 no fused multiply-add), so both backends give the same floats: tests/test_law_kernel.py holds
 them to bit equality, per call and over closed-loop runs. The history's bookkeeping, the
@@ -32,7 +34,6 @@ from __future__ import annotations
 import hashlib
 import importlib
 import inspect
-import math
 import sys
 from pathlib import Path
 from typing import Callable
@@ -41,13 +42,13 @@ from typing import Callable
 AOT_MODULE = "_law_kernel_aot"
 
 
-def sampled_law_step(x, xt, now_strain, now_rate, previous_strain, next_strain, next_accel,
+def sampled_law_step(x, xt, area, now_strain, now_rate, previous_strain, next_strain, next_accel,
                      stiffness0, inertia0, gains, bdf, damping_time, active_stress,
                      acceleration_on, integrate, error_integral, next_rate, out):
     """One sample of the bare sampled law; writes its results in place.
 
     Inputs, (n, 6) float64 unless said: x, xt the measured strain (1, 1/m) and rate (1/s) at
-    t_i; now_strain, now_rate the reference and its BDF rate at t_i (the history's newest
+    t_i; area (n,) A/A0 = 1/|v| of x (SegmentController.measured_area_scale); now_strain, now_rate the reference and its BDF rate at t_i (the history's newest
     sample); previous_strain the sample before it (now_strain when the history holds one);
     next_strain, next_accel the reference and its acceleration (1/s^2) at t_{i+1};
     stiffness0 (Kse, Kbt) (N, N m^2) and inertia0 M (kg/m, kg m) of the undeformed sections;
@@ -65,12 +66,7 @@ def sampled_law_step(x, xt, now_strain, now_rate, previous_strain, next_strain, 
     c2 = bdf[2]
     d1 = bdf[3]
     for i in range(n):
-        v0 = x[i, 0]
-        v1 = x[i, 1]
-        v2 = x[i, 2]
-        stretch_squared = ((v0 * v0) + (v1 * v1)) + (v2 * v2)
-        # A/A0 = 1/|v|; numpy's 1/0 is inf, and an ahead-of-time build would raise instead
-        scale = math.inf if stretch_squared == 0.0 else 1.0 / math.sqrt(stretch_squared)
+        scale = area[i]
         square = scale * scale
         for j in range(6):
             if integrate:
@@ -99,8 +95,11 @@ def _signature():
 
     matrix_in = types.Array(types.float64, 2, "C", readonly=True)  # writable arrays convert
     matrix_out = types.Array(types.float64, 2, "C")
-    return types.void(*(9 * [matrix_in]), matrix_in,
-                      types.Array(types.float64, 1, "C", readonly=True), types.float64,
+    vector_in = types.Array(types.float64, 1, "C", readonly=True)
+    # x, xt, area, the five reference arrays, stiffness0, inertia0, gains, bdf, tau, the
+    # three flags, then the outputs
+    return types.void(matrix_in, matrix_in, vector_in, *(5 * [matrix_in]), matrix_in,
+                      matrix_in, matrix_in, vector_in, types.float64,
                       types.boolean, types.boolean, types.boolean,
                       matrix_out, matrix_out, matrix_out)
 
