@@ -121,7 +121,7 @@ class CommandIntake:
         if self.answered[k]:
             self._reject(k, "stamp", f"a second answer to t = {t_ns / 1e9:.9f} s")
             return
-        self.offset[self.rows[k]] = self._clamp(k, actuation)
+        self.offset[self.row_slices[k]] = self._clamp(k, actuation)
         self.answered[k] = True
         if k in self.failed:
             self._rejoin(k, "answers in time again")
@@ -153,7 +153,7 @@ class CommandIntake:
 
     def _clamp(self, k: int, actuation: np.ndarray) -> np.ndarray:
         """The command limited per node and component to the actuator limits."""
-        lim = self.limits[self.rows[k]]
+        lim = self.limits[self.row_slices[k]]
         if np.all(np.abs(actuation) <= lim):
             return actuation
         limited = np.clip(actuation, -lim, lim)

@@ -170,6 +170,10 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.segments = list(range(1, self.n_segments + 1))
         self.rows = {k: np.asarray(arm.segment_nodes(k)) for k in self.segments}
         self.node_tuples = {k: tuple(int(j) for j in self.rows[k]) for k in self.segments}
+        # each segment's rows of the (N+1, 6) arrays as a slice (its nodes are consecutive):
+        # the hot path's views, not fancy-index copies
+        self.row_slices = {k: slice(int(r[0]), int(r[-1]) + 1) for k, r in self.rows.items()}
+        assert all((np.diff(r) == 1).all() for r in self.rows.values())
         self.wait = WaitList.parse(
             self.declare_parameter("wait_for_subscribers", ["controllers", "recorder"]).value,
             self.n_segments)
@@ -463,7 +467,7 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.publish_wall = wallclock.perf_counter()
         measured = None if self.sensors is None else self.sensors.measure(t, strain, rate)
         for k in self.segments:
-            rows = self.rows[k]
+            rows = self.row_slices[k]
             if measured is None:
                 self.state_pubs[k].publish(self.state_writers[k].encode(
                     self.t_ns, strain[rows], rate[rows],
@@ -554,7 +558,7 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         for k in self.segments:
             item = self.latest.get(k)
             if item is not None and 0 <= self.t_ns - item[0] <= self.staleness_ns:
-                self.offset[self.rows[k]] = item[1]
+                self.offset[self.row_slices[k]] = item[1]
                 self.answered[k] = True
         self._advance()
         self._pump()
@@ -571,7 +575,7 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
             if self.answered[k]:
                 heard.append(k)
             else:
-                self.offset[self.rows[k]] = 0.0
+                self.offset[self.row_slices[k]] = 0.0
                 self.zeroed_steps[k] += 1
         self.heard_last_step = heard
         t_next = (self.step_index + 1) * self.dt
