@@ -82,8 +82,9 @@ def test_compiled_law_equals_python_bit_for_bit(scenario, segment, gains, actuat
 
 
 def test_compiled_law_takes_views_and_zero_stretch_like_numpy():
-    """Unaligned, read-only views on received bytes (the controller node's rates) and a state
-    with zero stretch (A/A0 = 1/|v| = inf: numpy's value, not an exception, in both)."""
+    """Unaligned, read-only views on received bytes (the controller node's rates), a state
+    with zero stretch (A/A0 = 1/|v| = inf: numpy's value, not an exception, in both) and
+    states of other memory layouts."""
     arm = load_arm("hydrogel")
     seg = arm.segment(2)
     sc = get_scenario("bending", arm)
@@ -103,6 +104,16 @@ def test_compiled_law_takes_views_and_zero_stretch_like_numpy():
     assert compiled.calls == 1
     assert np.array_equal(a, b, equal_nan=True)
     assert not np.isfinite(a[3]).all() and np.isfinite(np.delete(a, 3, axis=0)).all()
+    # strided and Fortran-ordered states (the sections' reduction sees the layout as given)
+    rng = np.random.default_rng(3)
+    wide = np.zeros((n, 9))
+    wide[:, 1:7] = sc.reference(arm.dt, seg.nodes).strain + 0.01 * rng.standard_normal((n, 6))
+    r2, r3 = sc.reference(2 * arm.dt, seg.nodes), sc.reference(3 * arm.dt, seg.nodes)
+    x, xt = wide[:, 1:7], np.asfortranarray(rng.standard_normal((n, 6)))
+    assert np.array_equal(python.command(x, xt, r1, r2), compiled.command(x, xt, r1, r2))
+    x = np.asfortranarray(x)  # einsum sums a Fortran-ordered (n, 3) in another order
+    assert np.array_equal(python.command(x, xt, r2, r3), compiled.command(x, xt, r2, r3))
+    assert compiled.calls == 3
 
 
 @pytest.mark.parametrize("changes", [

@@ -75,8 +75,9 @@ if TYPE_CHECKING:
 TIMINGS: tuple[str, ...] = ("sampled", "implicit")
 REFERENCE_RATES: tuple[str, ...] = ("bdf", "analytic")
 #: how command() does the bare law's arithmetic: "python" (numpy) or "compiled"
-#: (segment_controller.law_kernel, numba: the same floats, a few us instead of about 60 per
-#: step; importing numba costs the process about 0.85 CPU s once)
+#: (segment_controller.law_kernel: the same floats in one call instead of about 30 numpy calls;
+#: built ahead of time it loads without numba, just in time it costs numba's import, about
+#: 0.85 CPU s once)
 LAW_BACKENDS: tuple[str, ...] = ("python", "compiled")
 UNDEFORMED_STRAIN = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
@@ -713,12 +714,12 @@ class SegmentController:
         add = integrate and reference_now.t > self._integrated_until + tol
         rate = np.empty((self.n_nodes, 6))
         out = np.empty((self.n_nodes, 6))
-        x = _contiguous(x)
-        # the sections by the Python law's own reduction (einsum's summation order depends on
-        # the memory layout: computed in the kernel, A/A0 would differ in the last bit)
+        # the sections by the Python law's own reduction, on x as given: einsum's summation
+        # order depends on the memory layout (in the kernel, or on a copy of another layout,
+        # A/A0 could differ in the last bit)
+        area = self.measured_area_scale(x)
         self._kernel(
-            x, _contiguous(xt), self.measured_area_scale(x), last.strain, last.rate, previous,
-            next_strain,
+            _contiguous(x), _contiguous(xt), area, last.strain, last.rate, previous, next_strain,
             _contiguous(reference_next.strain_accel), self._stiffness0, self._inertia0,
             self._kernel_gains, self._kernel_bdf, float(self._segment.damping_time),
             self.actuation_model == "active_stress", self._has_acceleration_gain, add,
