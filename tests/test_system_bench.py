@@ -101,6 +101,22 @@ def test_cpu_per_step_by_role_from_two_samples_inside_the_stepping():
     assert cpu_per_step(samples, steps_per_s=100.0, stepping_s=0.5) is None
 
 
+def test_cpu_per_step_from_the_stepping_end_not_the_driver_exit():
+    """A short run whose driver lingers idle 1.6 s after its last step (its exit under load):
+    measured from the last sample holding the driver, the whole interval is idle and every
+    role reads 0 (seen in a loaded clean-clone suite); from the stepping's end, the steps'."""
+    from soft_arm.process_cpu import cpu_per_step
+
+    samples = [_sample(10.0 + 0.2 * i, p1=("driver", 1.0 + 0.3 * min(i, 5)),
+                       p2=("controller", 1.0 + 0.05 * min(i, 5))) for i in range(14)]
+    # stepping 10.0 .. 11.0 s at 100 steps/s; samples every 0.2 s until 12.6 s
+    stale = cpu_per_step(samples, steps_per_s=100.0, stepping_s=1.0)
+    assert stale["driver"] == 0.0 and stale["controller_each"] == 0.0
+    cpu = cpu_per_step(samples, steps_per_s=100.0, stepping_s=1.0, end=11.0)
+    assert cpu["driver"] == pytest.approx(15.0) and cpu["controller_each"] == pytest.approx(2.5)
+    assert cpu["span_s"] == pytest.approx(0.6)
+
+
 def test_children_cpu_counts_a_busy_node_child(tmp_path):
     """A child started as ``python -m recorder_node`` that burns 0.4 s of CPU is seen as the
     recorder, with at least that CPU time; a child of another name is not a node."""

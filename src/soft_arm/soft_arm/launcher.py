@@ -243,6 +243,9 @@ class Launch:
         self.s = settings
         self.children: list[Child] = []
         self.progress = (0, 0, None)  # done, total, steps/s
+        #: time.monotonic() when the last step's progress line arrived (None before): the end
+        #: of the stepping, which the processes' exit follows by a second or more
+        self.stepped_until: float | None = None
         self.lock = threading.Lock()
         self.interrupted = False
         self.started_seen = False
@@ -300,6 +303,8 @@ class Launch:
                 if m:
                     with self.lock:
                         self.progress = (int(m.group(1)), int(m.group(2)), float(m.group(3)))
+                        if self.progress[0] >= self.progress[1] > 0 and self.stepped_until is None:
+                            self.stepped_until = time.monotonic()
                     self._show_progress()
                 elif line.startswith(("started", "finished", "error", "stopped")):
                     if line.startswith("started"):

@@ -67,11 +67,14 @@ class CpuSample:
 
 
 def cpu_per_step(samples: list[CpuSample], steps_per_s: float, stepping_s: float,
-                 margin_s: float = 0.2, min_span_s: float = 0.3) -> dict | None:
+                 margin_s: float = 0.2, min_span_s: float = 0.3,
+                 end: float | None = None) -> dict | None:
     """CPU ms per step by role from ``samples`` of a run that stepped at ``steps_per_s`` for
-    its last ``stepping_s`` wall seconds before its driver exited (the last sample holding the
-    driver). The two samples used lie inside that interval, ``margin_s`` from its ends, at
-    least ``min_span_s`` apart; None when there are no such two.
+    ``stepping_s`` wall seconds up to ``end`` (time.monotonic(); None: up to the last sample
+    holding the driver, which is late by the driver's exit, a second or more on a loaded
+    machine: in a short run the whole interval can then fall after the stepping). The two
+    samples used lie inside that interval, ``margin_s`` from its ends, at least
+    ``min_span_s`` apart; None when there are no such two.
 
     Returns driver, recorder, reference (ms per step; absent when the run had none),
     controller_each (mean over the controllers) and controllers (their sum), total, and
@@ -80,7 +83,7 @@ def cpu_per_step(samples: list[CpuSample], steps_per_s: float, stepping_s: float
     with_driver = [s for s in samples if any(r == "driver" for r, _ in s.cpu.values())]
     if not with_driver or not steps_per_s > 0.0:
         return None
-    end = with_driver[-1].wall
+    end = with_driver[-1].wall if end is None else end
     lo, hi = end - stepping_s + margin_s, end - margin_s
     inside = [s for s in with_driver if lo <= s.wall <= hi]
     if len(inside) < 2 or inside[-1].wall - inside[0].wall < min_span_s:
@@ -128,5 +131,6 @@ class ChildCpuSampler:
         self._stop.set()
         self._thread.join(timeout=5.0)
 
-    def per_step(self, steps_per_s: float, stepping_s: float) -> dict | None:
-        return cpu_per_step(self.samples, steps_per_s, stepping_s)
+    def per_step(self, steps_per_s: float, stepping_s: float,
+                 end: float | None = None) -> dict | None:
+        return cpu_per_step(self.samples, steps_per_s, stepping_s, end=end)

@@ -148,12 +148,13 @@ class _RssSampler:
 
 def lockstep_figures(steps: int, record: bool, root: Path) -> dict:
     load_before = load_average()
+    launch = Launch(_settings(root / ("lockstep" if record else "lockstep_norec"), steps=steps,
+                              record=record))
     with ChildCpuSampler() as cpu:
-        result = Launch(_settings(root / ("lockstep" if record else "lockstep_norec"), steps=steps,
-                                  record=record)).run()
+        result = launch.run()
     done, wall, rate, _ = _check(result, "lockstep run")
     return {"value": rate, "steps": done, "wall_s": wall, "recorder": record,
-            "cpu_ms_per_step": cpu.per_step(rate, wall),
+            "cpu_ms_per_step": cpu.per_step(rate, wall, end=launch.stepped_until),
             "load_average_before": load_before, "load_average_after": load_average()}
 
 
@@ -173,7 +174,8 @@ def floor_figures(steps: int, record: bool, root: Path) -> dict:
                            f"{driver.get('error', 'no result')}; logs in {result.logs})")
     return {"value": driver["steps_per_s"], "steps": driver["steps"], "wall_s": driver["wall_s"],
             "recorder": record, "recorder_stalls": driver["recorder_stalls"],
-            "cpu_ms_per_step": cpu.per_step(driver["steps_per_s"], driver["wall_s"]),
+            "cpu_ms_per_step": cpu.per_step(driver["steps_per_s"], driver["wall_s"],
+                                            end=driver.get("stepped_until")),
             "load_average_before": load_before, "load_average_after": load_average()}
 
 

@@ -122,6 +122,7 @@ class TwinDriver(Node):
         self.blocked_since: float | None = None
         self.next_diagnostics = self.next_graph_check = 0.0
         self.wall_s = 0.0
+        self.stepped_until: float | None = None  #: time.monotonic() at the last step
         self.error = ""
 
     # ---- start-up: the simulator's rule ------------------------------------------------------
@@ -221,6 +222,7 @@ class TwinDriver(Node):
 
     def _finish(self, now: float) -> None:
         self.wall_s = now - self.wall_start
+        self.stepped_until = time.monotonic()  # the system-wide clock: the bench's too
         n = self.lock.n_steps
         message = f"finished: {n} steps in {self.wall_s:.2f} s ({n / self.wall_s:.1f} steps/s)"
         print(message, flush=True)
@@ -236,7 +238,7 @@ class TwinDriver(Node):
     def result(self, code: int) -> dict:
         lock = self.lock
         return {"role": "driver", "code": code, "error": self.error, "n_steps": lock.n_steps,
-                "steps": lock.step, "wall_s": self.wall_s,
+                "steps": lock.step, "wall_s": self.wall_s, "stepped_until": self.stepped_until,
                 "steps_per_s": lock.n_steps / self.wall_s if lock.done else None,
                 "recorder": lock.recorder, "record_window": lock.record_window,
                 "acks_received": lock.acks, "last_ack_ns": lock.ack_ns,
