@@ -170,6 +170,35 @@ def test_a_stale_ahead_of_time_build_is_not_used(monkeypatch):
     assert law_kernel._ahead_of_time() is None
 
 
+def test_no_c_compiler_is_one_line_and_a_cached_just_in_time_kernel(tmp_path):
+    """`make venv`'s build step on a machine without a C compiler: one line saying so, exit 1
+    (make goes on), and numba's cache filled for the controllers. The build goes to a copy of
+    the module, so this package's own build is left as it is."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    package = tmp_path / "segment_controller"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    # a module name no build has (this checkout's build would be found through the editable
+    # install's finder)
+    source = Path(law_kernel.__file__).read_text()
+    assert 'AOT_MODULE = "_law_kernel_aot"' in source
+    (package / "law_kernel.py").write_text(
+        source.replace('AOT_MODULE = "_law_kernel_aot"', 'AOT_MODULE = "_law_kernel_aot_test"'))
+    env = dict(os.environ, CC="/nonexistent/cc", LDSHARED="/nonexistent/cc",
+               PYTHONPATH=str(tmp_path))
+    proc = subprocess.run([sys.executable, "-m", "segment_controller.law_kernel"], env=env,
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 1, proc.stderr
+    assert len(lines) == 1 and lines[0].startswith("law kernel: not built ahead of time"), lines
+    assert not list(package.glob("_law_kernel_aot_test*"))
+    assert list((package / "__pycache__").glob("law_kernel.sampled_law_step-*.nbi"))
+
+
 def test_law_backend_is_checked():
     arm = load_arm("hydrogel")
     assert LAW_BACKENDS == ("python", "compiled")

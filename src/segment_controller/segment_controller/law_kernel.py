@@ -166,8 +166,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         path = build()
     except Exception as exc:  # noqa: BLE001 - no compiler, no numba: said, not fatal
-        print(f"law kernel: not built ahead of time ({type(exc).__name__}: {exc}); controllers "
-              f"with law_backend=compiled compile it just in time (cached now)", file=sys.stderr)
+        reason = (str(exc).strip().splitlines() or [""])[0]
+        print(f"law kernel: not built ahead of time ({type(exc).__name__}: {reason}); "
+              f"controllers with law_backend=compiled compile it just in time (cached now)",
+              file=sys.stderr)
         load()  # fills numba's on-disk cache: no controller compiles it at a run's start
         return 1
     print(f"law kernel: built {path}")
