@@ -269,5 +269,10 @@ def test_replay_realtime_paces_at_recorded_rate(tmp_path, ros_domain_id):
         assert _stamps(recorder.states[k]) == [wire.seconds_to_nanoseconds(i * 0.1) for i in range(N_STEPS)]
     period = np.diff(recorder.walls[1])
     print(f"realtime replay: period mean {period.mean():.4f} s, min {period.min():.4f} s, max {period.max():.4f} s")
-    assert period.min() > 0.05 and period.mean() < 0.3, period  # paced, not free-running
+    # paced, not free-running (which delivers the whole bag within milliseconds). Judged on the
+    # receiving side, so one sample delivered late and its successor early are the test
+    # process's scheduling, not the replay's (a CPU-bound neighbour made one period 0.032 s)
+    span = recorder.walls[1][-1] - recorder.walls[1][0]
+    assert span > 0.8 * (N_STEPS - 1) * 0.1 and np.median(period) > 0.05, period
+    assert period.mean() < 0.3, period
     assert recorded and f"replay: {N_STEPS} steps, 0 commands compared" in out, out
