@@ -48,8 +48,9 @@ def sampled_law_step(x, xt, area, now_strain, now_rate, previous_strain, next_st
     """One sample of the bare sampled law; writes its results in place.
 
     Inputs, (n, 6) float64 unless said: x, xt the measured strain (1, 1/m) and rate (1/s) at
-    t_i; area (n,) A/A0 = 1/|v| of x (SegmentController.measured_area_scale); now_strain, now_rate the reference and its BDF rate at t_i (the history's newest
-    sample); previous_strain the sample before it (now_strain when the history holds one);
+    t_i; area (n,) A/A0 = 1/|v| of x (SegmentController.measured_area_scale); now_strain,
+    now_rate the reference and its BDF rate at t_i (the history's newest sample);
+    previous_strain the sample before it (now_strain when the history holds one);
     next_strain, next_accel the reference and its acceleration (1/s^2) at t_{i+1};
     stiffness0 (Kse, Kbt) (N, N m^2) and inertia0 M (kg/m, kg m) of the undeformed sections;
     gains (5, 6): the rows p, v, i (1/s), km and dt * g (s) per component; bdf (4,): c0, c1,

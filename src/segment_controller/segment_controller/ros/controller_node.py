@@ -14,8 +14,9 @@ Parameters: ``segment`` (1..n_segments), the gains ``p1 v1 p2 v2 km1 km2 i1 i2``
 ``reference_rate`` (bdf | analytic), ``law_backend`` (compiled | python: the same floats,
 segment_controller.law_kernel; default compiled) and the arm parameters
 (arm_interface.ros_params.ARM_PARAMETERS: arm, actuation, n_nodes, dt, tip_radius, namespace:
-the controller's model of the arm). It never reads its clock (everything is keyed on the state stamps), so it runs without
-``use_sim_time``: a /clock subscription would only wake it once more per step.
+the controller's model of the arm). It never reads its clock (everything is keyed on the state
+stamps), so it runs without ``use_sim_time``: a /clock subscription would only wake it once more
+per step.
 ``answer_deadline_s`` (s, default 0 = off; soft-arm launch sets the sample period dt in real-time
 mode): the integral skips a sample whose answer this process estimates to go out late
 (segment_controller.deadline: from the state stamps and its own monotonic clock), as the driver
