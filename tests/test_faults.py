@@ -22,7 +22,6 @@ Run as a script, this file is the rogue publisher: ``python tests/test_faults.py
 from __future__ import annotations
 
 import argparse
-import array
 import json
 import math
 import os
@@ -370,6 +369,8 @@ def _bad_case(rogue_run, clean_in_process, segment: int, kind: str) -> None:
     assert worst <= 1e-9, f"max |run with bad commands - clean run| = {worst:.3e}"
     last = _segment_statuses(series)
     final = last[segment][-1]
+    print(f"segment {segment}: {final[f'rejected_{kind}']} '{kind}' commands rejected over "
+          f"{len(series.time)} samples")
     assert int(final[f"rejected_{kind}"]) >= 10, final
     assert int(final["rejected_commands"]) >= int(final[f"rejected_{kind}"])
     assert final["last_rejection"].startswith(kind + ":"), final["last_rejection"]
@@ -543,7 +544,7 @@ def rogue_main(argv: list[str]) -> int:
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from arm_interface import wire
+    from arm_interface import cdr, wire
 
     from arm_interface.ros_wire import pack_reference, qos_profile, stamp_ns, time_msg_from_ns
 
@@ -584,6 +585,44 @@ def rogue_main(argv: list[str]) -> int:
                                          qos_profile("reference"))
                 for k, kind in plan.items() if kind == "reference"}
 
+    def bad_command(kind: str, nodes: list[int]) -> tuple[list[str], np.ndarray]:
+        """(names, efforts) of a command kind's answer for these nodes."""
+        names = wire.actuation_names(nodes)
+        effort = np.full(6 * len(nodes), 1e-3)  # a large command, if it were ever applied
+        if kind == "length":
+            effort = effort[:-1]
+        elif kind == "names":
+            names = wire.actuation_names([j + 1000 for j in nodes])
+        elif kind == "nonfinite":
+            effort[1], effort[4] = math.nan, math.inf
+        elif kind == "huge":
+            effort = np.full(6 * len(nodes), 1e6)  # far beyond any actuator
+        return names, effort
+
+    encoders: dict[int, tuple] = {}
+
+    def answer(k: int, state_names, stamp: int) -> None:
+        """A command kind's answer to the state stamped ``stamp`` (ns), as bytes from a template
+        made on the first state (``state_names()``: its names). The rogue must keep pace with
+        a lockstep run of a few ms per step: answering with rclpy messages, it fell behind on
+        a loaded machine and answered after the run had ended."""
+        if k not in encoders:
+            nodes = sorted({int(n.split("/")[0]) for n in state_names()})
+            names, effort = bad_command(plan[k], nodes)
+            encoders[k] = (cdr.JointStateEncoder(names, 0, 0, effort.size), effort)
+        encoder, effort = encoders[k]
+        if plan[k] == "stamp":
+            # far ahead, not 5 samples: a rogue lagging 5 samples behind (a loaded machine) once
+            # sent the "future" command for exactly the current sample, which without a run key
+            # is a valid answer (strains 703 off the clean run)
+            stamp += (FUTURE_STEPS * dt_ns, dt_ns // 3, -2 * dt_ns)[sent[k] % 3]
+        pubs[k].publish(encoder.encode(*wire.split_nanoseconds(stamp), effort=effort))
+        sent[k] += 1
+
+    def answer_state_bytes(k: int, data: bytes) -> None:
+        view = cdr.decode_joint_state(data)
+        answer(k, view.names, view.stamp_ns)
+
     def on_state(k: int, state: JointState) -> None:
         if state.header.frame_id == "rogue":
             return
@@ -597,25 +636,12 @@ def rogue_main(argv: list[str]) -> int:
         if k not in plan:
             return
         nodes = sorted({int(n.split("/")[0]) for n in state.name})
-        msg = JointState()
-        msg.name = wire.actuation_names(nodes)
-        effort = np.full(6 * len(nodes), 1e-3)  # a large command, if it were ever applied
         stamp = stamp_ns(state)
         kind = plan[k]
-        if kind == "length":
-            effort = effort[:-1]
-        elif kind == "names":
-            msg.name = wire.actuation_names([j + 1000 for j in nodes])
-        elif kind == "nonfinite":
-            effort[1], effort[4] = math.nan, math.inf
-        elif kind == "stamp":
-            # far ahead, not 5 samples: a rogue lagging 5 samples behind (a loaded machine) once
-            # sent the "future" command for exactly the current sample, which without a run key
-            # is a valid answer (strains 703 off the clean run)
-            stamp += (FUTURE_STEPS * dt_ns, dt_ns // 3, -2 * dt_ns)[sent[k] % 3]
-        elif kind == "huge":
-            effort = np.full(6 * len(nodes), 1e6)  # far beyond any actuator
-        elif kind == "reference":
+        if kind not in ("reference", "future_state"):
+            answer(k, lambda: list(state.name), stamp)
+            return
+        if kind == "reference":
             # a straight-arm reference for the next 5 s, newer than the run's: it would steer
             # the segment if its controller took it (the run's reference node tags its own)
             if sent[k] % 3 == 0:
@@ -623,19 +649,12 @@ def rogue_main(argv: list[str]) -> int:
                 straight = np.zeros((times.size, len(nodes), 6))
                 straight[:, :, 2] = 1.0
                 ref_pubs[k].publish(pack_reference(times, nodes, straight))
-            sent[k] += 1
-            return
         elif kind == "future_state":
             fake = JointState(name=list(state.name), position=state.position,
                               velocity=state.velocity)
             fake.header.frame_id = "rogue"  # (its own subscription sees it: not answered)
             time_msg_from_ns(stamp + 500 * dt_ns, fake.header.stamp)
             state_pubs[k].publish(fake)
-            sent[k] += 1
-            return
-        time_msg_from_ns(stamp, msg.header.stamp)
-        msg.effort = array.array("d", effort.tobytes())
-        pubs[k].publish(msg)
         sent[k] += 1
 
     # The simulator's start-up waits for an observer's state subscriptions, not for its command
@@ -650,12 +669,25 @@ def rogue_main(argv: list[str]) -> int:
             and pub.get_subscription_count() >= node.count_subscribers(wire.command_topic(k))
             for k, pub in pubs.items() if plan[k] not in ("future_state", "reference")):
         time.sleep(0.05)
-    for k in range(1, 9):  # every state topic: the simulator's start-up handshake waits for it
-        node.create_subscription(JointState, wire.state_topic(k),
-                                 (lambda m, k=k: on_state(k, m)),
-                                 qos_profile("state"))
+    # Every state topic (the simulator's start-up handshake waits for each). It must keep
+    # pace with a lockstep run of a few ms per step: lagging, it answered after the simulator
+    # had finished (8 of 40 bad commands arrived in one clean-clone suite). So command kinds
+    # answer from the bytes, unanswered topics are ignored as bytes, and it spins the nodes'
+    # EventsExecutor.
+    for k in range(1, 9):
+        topic, qos = wire.state_topic(k), qos_profile("state")
+        if k in plan and plan[k] not in ("reference", "future_state") and not (
+                diagnostics_pub is not None and k == 1):
+            node.create_subscription(JointState, topic,
+                                     (lambda d, k=k: answer_state_bytes(k, d)), qos, raw=True)
+        elif k in plan or (diagnostics_pub is not None and k == 1):
+            node.create_subscription(JointState, topic, (lambda m, k=k: on_state(k, m)), qos)
+        else:
+            node.create_subscription(JointState, topic, lambda _data: None, qos, raw=True)
+    from arm_interface.ros_params import make_executor, spin_until
+
     try:
-        rclpy.spin(node)
+        spin_until(make_executor(node), None)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     finally:
