@@ -107,7 +107,8 @@ def write_run(path: Path, *, last_step: int = N_STEPS, lost_states: dict | None 
 
 def report(tmp_path: Path, bag: Path, *flags: str, capsys) -> tuple[int, str, dict | None]:
     out = tmp_path / "report"
-    status = cli_main(["report", str(bag), "--out", str(out), *flags])
+    # these bags hold no <ns>/scenario: scored against their recorded reference, by request
+    status = cli_main(["report", str(bag), "--out", str(out), "--allow-no-scenario", *flags])
     err = capsys.readouterr().err
     metrics = out / "metrics.json"
     return status, err, json.loads(metrics.read_text()) if metrics.exists() else None

@@ -1,9 +1,10 @@
 """`soft-arm conformance`: the suite against real drivers over DDS.
 
 - a tiny reference driver (this file, run as a script: ``python tests/test_conformance.py
-  --ros-args -p defect:=none``) that speaks docs/hardware_driver.md with no physics: it must pass
+  --ros-args -p defect:=none``) that speaks docs/hardware_driver.md with no physics, its tags
+  made by examples/tag_state.py (the standard-library example for hardware drivers): it must pass
   every check, and each deliberate defect (``wrong_names``, ``no_wait``, ``no_lockstep``,
-  ``crash_on_nan``) must fail the check that looks for it;
+  ``crash_on_nan``, ``no_tags``) must fail the check that looks for it;
 - the simulator node, which must pass every check.
 """
 from __future__ import annotations
@@ -22,7 +23,7 @@ PYTHONPATH = os.pathsep.join(
 )
 VENV_PYTHON = ROOT / ".venv" / "bin" / "python"
 PYTHON = str(VENV_PYTHON if VENV_PYTHON.exists() else sys.executable)
-DEFECTS = ("none", "wrong_names", "no_wait", "no_lockstep", "crash_on_nan")
+DEFECTS = ("none", "wrong_names", "no_wait", "no_lockstep", "crash_on_nan", "no_tags")
 
 
 # ---- the tiny driver (a process of its own) ---------------------------------------------------
@@ -40,6 +41,9 @@ def _driver_main() -> int:
     from arm_interface.config import load_arm
     from arm_interface.ros_wire import WireError, pack_state, qos_profile, stamp_ns, time_msg, unpack_command
 
+    sys.path.insert(0, str(ROOT / "examples"))
+    import tag_state  # what a hardware driver would copy: the standard library only
+
     class TinyDriver(Node):
         def __init__(self) -> None:
             super().__init__("tiny_driver")
@@ -52,6 +56,9 @@ def _driver_main() -> int:
             self.declare_parameter("duration", 0.0)
             self.dt = arm.dt
             self.segments = list(range(1, arm.n_segments + 1))
+            run_key = tag_state.run_key_from_environment()
+            self.keys = None if run_key is None else {
+                k: tag_state.segment_key(run_key, k) for k in self.segments}
             self.nodes = {k: tuple(int(j) for j in arm.segment_nodes(k)) for k in self.segments}
             self.offset = {k: np.zeros((len(v), 6)) for k, v in self.nodes.items()}
             self.state_pubs = {k: self.create_publisher(JointState, wire.state_topic(k, ns), qos_profile("state"))
@@ -105,7 +112,10 @@ def _driver_main() -> int:
                 n = len(self.nodes[k])
                 strain = np.tile([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (n, 1)) + 0.01 * np.sin(t) + 1e-3 * self.offset[k]
                 nodes = tuple(j - 1 for j in self.nodes[k]) if self.defect == "wrong_names" else self.nodes[k]
-                self.state_pubs[k].publish(pack_state(None, t, nodes, strain, np.full((n, 6), 0.01 * np.cos(t))))
+                msg = pack_state(None, t, nodes, strain, np.full((n, 6), 0.01 * np.cos(t)))
+                if self.keys is not None and self.defect != "no_tags":
+                    tag_state.tag_state(msg, self.keys[k])
+                self.state_pubs[k].publish(msg)
             self.pending = set(self.segments) - self.failed
             self.waiting = True
             self.published_at = time.monotonic()
@@ -113,6 +123,9 @@ def _driver_main() -> int:
         def on_command(self, k: int, msg: JointState) -> None:
             if self.defect == "crash_on_nan" and not np.isfinite(np.asarray(msg.effort)).all():
                 raise RuntimeError("NaN in a command")
+            if self.keys is not None and not tag_state.command_is_authentic(msg, self.keys[k]):
+                self.rejected += 1
+                return
             if stamp_ns(msg) != self.t_ns:
                 self.late += 1
                 return
@@ -179,13 +192,17 @@ EXPECTED_FAILURES = {
     "no_wait": {"waits_for_subscribers"},
     "no_lockstep": {"lockstep"},
     "crash_on_nan": {"bad_commands_survive"},
+    "no_tags": {"states_tagged"},
 }
 
 
 def test_reference_driver_passes(ros_domain_id, tmp_path):
+    """With the run key (the default): its states verify, and it takes the suite's tagged
+    commands (it rejects any other)."""
     report = _run(_tiny("none"), ros_domain_id, tmp_path, steps=16)
     assert [c.name for c in report.checks] == [n for n, _ in conformance.CHECKS]
     assert report.passed, report.table() + "\n" + report.driver_log
+    assert "each tagged with its segment's key" in report.check("states_tagged").reason
 
 
 @pytest.mark.parametrize("defect", ["no_wait", "no_lockstep", "crash_on_nan"])
@@ -208,6 +225,26 @@ def test_cli_catches_wrong_names(ros_domain_id, capsys, monkeypatch, tmp_path):
     assert {name for name, result in rows.items() if result == "FAIL"} == EXPECTED_FAILURES["wrong_names"], out
 
 
+def test_suite_catches_a_driver_that_does_not_tag(ros_domain_id, capsys, monkeypatch, tmp_path):
+    """Given the run key, a driver that sends its states untagged fails states_tagged alone,
+    and the CLI ends on one line saying so; with --insecure the same driver passes."""
+    monkeypatch.setenv("PYTHONPATH", PYTHONPATH)
+    code = conformance.main(["--driver", _tiny("no_tags"), "--domain-id", str(ros_domain_id),
+                             "--steps", "8", "--log-dir", str(tmp_path / "keyed")])
+    out = capsys.readouterr().out
+    assert code == 1, out
+    last = out.strip().splitlines()[-1]
+    assert last.startswith("soft-arm conformance: states not tagged with the run key: "), out
+    rows = {line.split()[0]: line.split()[1] for line in out.splitlines()
+            if line.split() and line.split()[0] in dict(conformance.CHECKS)}
+    assert {name for name, result in rows.items() if result == "FAIL"} == {"states_tagged"}, out
+
+    report = _run(_tiny("no_tags"), ros_domain_id, tmp_path / "insecure", steps=8,
+                  authenticate=False)
+    assert report.passed, report.table()
+    assert report.check("states_tagged").reason.startswith("not checked (--insecure")
+
+
 def test_driver_that_does_not_start(ros_domain_id, tmp_path):
     report = _run(f"{shlex.quote(PYTHON)} -c 'import sys; sys.exit(3)'", ros_domain_id, tmp_path, steps=8,
                   startup_timeout=5.0)
@@ -219,6 +256,7 @@ def test_simulator_passes(ros_domain_id, tmp_path):
     report = _run(conformance.DEFAULT_DRIVER.replace(shlex.quote(sys.executable), shlex.quote(PYTHON)),
                   ros_domain_id, tmp_path, steps=16)
     assert report.passed, report.table() + "\n" + report.driver_log
+    assert "each tagged with its segment's key" in report.check("states_tagged").reason
 
 
 # ---- the snapshot the checks judge (no DDS) ---------------------------------------------------

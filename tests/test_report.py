@@ -73,7 +73,7 @@ def test_report_metrics_match_the_known_error(tmp_path, malformed):
     np.testing.assert_allclose(series.strain[:, 1:], strain, rtol=0, atol=0)
     np.testing.assert_allclose(series.reference[:, 1:], reference, rtol=0, atol=1e-9)
     assert np.all(series.actuation[:, 1:4] == 1.0) and np.all(series.actuation[:, 4:7] == 2.0)
-    m = metrics_from_series(series)
+    m = metrics_from_series(series, allow_no_scenario=True)  # the bag holds no scenario
     # independent NRMSE of ux over samples 1..T-1 (t_0 is the initial condition)
     e, r = (strain - reference)[1:, :, 3], reference[1:, :, 3]
     want = np.mean(np.sqrt(np.mean(e**2, 0)) / (r.max(0) - r.min(0))) * 100
@@ -85,7 +85,8 @@ def test_report_metrics_match_the_known_error(tmp_path, malformed):
 
 def test_report_command_writes_metrics(tmp_path, capsys):
     write_bag(tmp_path / "bag", False)
-    assert report_main([str(tmp_path / "bag"), "--out", str(tmp_path / "rep"), "--no-figures"]) == 0
+    assert report_main([str(tmp_path / "bag"), "--out", str(tmp_path / "rep"), "--no-figures",
+                        "--allow-no-scenario"]) == 0
     m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert "ux" in m["nrmse_percent"]
     assert m["complete"] is True and m["missing"] == []

@@ -219,8 +219,12 @@ class JointStateView:
         return self.sec * 1_000_000_000 + self.nanosec
 
     def names(self) -> list[str]:
-        """The names as a list (slow path: parses ``names_raw``)."""
-        return _parse_names(self.names_raw)
+        """The names as a list (slow path: parses ``names_raw``); raises CdrError when they are
+        not UTF-8 strings."""
+        try:
+            return _parse_names(self.names_raw)
+        except (struct.error, UnicodeDecodeError) as exc:
+            raise CdrError(f"malformed JointState names: {exc}") from None
 
 
 def _parse_names(raw: bytes) -> list[str]:

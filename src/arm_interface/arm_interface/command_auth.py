@@ -60,15 +60,39 @@ def tag_parts(key: bytes, stamp_ns: int, names_bytes: bytes, parts) -> str:
     return PREFIX + mac.hexdigest()
 
 
-def verify(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes, text: str) -> bool:
-    """Whether ``text`` is the tag of this message under ``key`` (constant-time compare)."""
-    return hmac.compare_digest(tag(key, stamp_ns, names, values), str(text))
+def matches(expected: str, text: object) -> bool:
+    """Whether ``text`` equals the tag ``expected``, in constant time; False, never an exception,
+    for anything that is not that tag: another type, non-ASCII or unpaired-surrogate text
+    (``hmac.compare_digest`` raises TypeError on non-ASCII str, so both sides are compared as
+    bytes)."""
+    if not isinstance(text, str) or len(text) != len(expected):
+        return False
+    try:
+        received = text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return hmac.compare_digest(expected.encode("ascii"), received)
 
 
-def verify_parts(key: bytes, stamp_ns: int, names_bytes: bytes, parts, text: str) -> bool:
+def verify(key: bytes, stamp_ns: int, names: Sequence[str], values: bytes, text: object) -> bool:
+    """Whether ``text`` is the tag of this message under ``key`` (constant-time compare). Never
+    raises: names that are not text, a stamp out of int64 range, or a malformed ``text`` verify
+    as False."""
+    try:
+        expected = tag(key, stamp_ns, names, values)
+    except (TypeError, ValueError, OverflowError, struct.error, UnicodeEncodeError):
+        return False
+    return matches(expected, text)
+
+
+def verify_parts(key: bytes, stamp_ns: int, names_bytes: bytes, parts, text: object) -> bool:
     """``verify`` with the names already joined and encoded and the values as ``tag_parts``
-    takes them (buffers, not copied)."""
-    return hmac.compare_digest(tag_parts(key, stamp_ns, names_bytes, parts), str(text))
+    takes them (buffers, not copied). Never raises."""
+    try:
+        expected = tag_parts(key, stamp_ns, names_bytes, parts)
+    except (TypeError, ValueError, OverflowError, struct.error, BufferError):
+        return False
+    return matches(expected, text)
 
 
 def reference_tag(key: bytes, times_ns, names: Sequence[str], strain, rate=None,
@@ -84,6 +108,16 @@ def reference_tag(key: bytes, times_ns, names: Sequence[str], strain, rate=None,
                      np.ascontiguousarray(values, dtype="<f8").tobytes())
         parts.append(b"|")
     return tag(key, int(np.asarray(times_ns).reshape(-1)[0]), names, b"".join(parts))
+
+
+def verify_reference(key: bytes, times_ns, names: Sequence[str], strain, rate, accel,
+                     text: object) -> bool:
+    """Whether ``text`` is ``reference_tag`` of this window under ``key``. Never raises."""
+    try:
+        expected = reference_tag(key, times_ns, names, strain, rate, accel)
+    except (TypeError, ValueError, OverflowError, IndexError, struct.error, UnicodeEncodeError):
+        return False
+    return matches(expected, text)
 
 
 # ---- the run's documents: <ns>/scenario, <ns>/description, the driver's /diagnostics ----------
@@ -122,12 +156,12 @@ def verify_json(key: bytes, topic: str, text: str) -> bool:
 
     try:
         document = json.loads(text)
-    except ValueError:
-        return False
-    if not isinstance(document, dict) or not isinstance(document.get(AUTH_FIELD), str):
-        return False
-    return hmac.compare_digest(tag_bytes(key, 0, topic.encode(), _canonical(document)),
-                               document[AUTH_FIELD])
+        if not isinstance(document, dict):
+            return False
+        expected = tag_bytes(key, 0, topic.encode(), _canonical(document))
+    except (ValueError, TypeError, RecursionError, UnicodeEncodeError):
+        return False  # not JSON, nested past the parser's depth, or unencodable text
+    return matches(expected, document.get(AUTH_FIELD))
 
 
 def diagnostics_tag(key: bytes, stamp_ns: int, statuses) -> str:
@@ -138,3 +172,12 @@ def diagnostics_tag(key: bytes, stamp_ns: int, statuses) -> str:
         pairs = "\x1f".join(f"{k}\x1e{v}" for k, v in values)
         lines.append(f"{int(level)}\x1d{name}\x1d{message}\x1d{hardware_id}\x1d{pairs}")
     return tag_bytes(key, stamp_ns, b"diagnostics", "\x1c".join(lines).encode())
+
+
+def verify_diagnostics(key: bytes, stamp_ns: int, statuses, text: object) -> bool:
+    """Whether ``text`` is ``diagnostics_tag`` of these statuses under ``key``. Never raises."""
+    try:
+        expected = diagnostics_tag(key, stamp_ns, statuses)
+    except (TypeError, ValueError, OverflowError, struct.error, UnicodeEncodeError):
+        return False
+    return matches(expected, text)

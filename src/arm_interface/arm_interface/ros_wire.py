@@ -434,10 +434,13 @@ def sign_diagnostics(key: bytes, msg) -> None:
 
 
 def diagnostics_signed_by(key: bytes, msg) -> bool:
-    """Whether a DiagnosticArray carries the run's tag (sign_diagnostics) under ``key``."""
-    import hmac
-
+    """Whether a DiagnosticArray carries the run's tag (sign_diagnostics) under ``key``. Never
+    raises: a message that cannot be read as statuses is not signed."""
     from arm_interface import command_auth
 
-    return hmac.compare_digest(command_auth.diagnostics_tag(key, stamp_ns(msg), _statuses(msg)),
-                               str(msg.header.frame_id))
+    try:
+        statuses = _statuses(msg)
+        stamp = stamp_ns(msg)
+    except (TypeError, ValueError, AttributeError, OverflowError):
+        return False
+    return command_auth.verify_diagnostics(key, stamp, statuses, msg.header.frame_id)

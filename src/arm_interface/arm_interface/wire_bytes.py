@@ -156,7 +156,10 @@ class TagCheck:
             if view.names_matched:
                 names = last[1]
             else:
-                parsed = view.names()
+                try:
+                    parsed = view.names()
+                except cdr.CdrError:
+                    return False
                 names = "\n".join(parsed).encode()
                 encoder = cdr.JointStateEncoder(parsed, view.position.size, view.velocity.size,
                                                 view.effort.size, len(view.frame_id.encode()))

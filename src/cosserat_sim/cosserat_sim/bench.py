@@ -101,6 +101,13 @@ def _sweep_us(sim: RodSimulator, n_calls: int = 300) -> float:
     return 1e6 * best / n_calls
 
 
+def machine_info() -> dict:
+    """The machine a figure was measured on: processor (or architecture) and Python version.
+    Kept out of the figures themselves, so a caller merging them into a larger set of figures
+    (`soft-arm bench`) keeps its own ``machine`` entry."""
+    return {"cpu": platform.processor() or platform.machine(), "python": sys.version.split()[0]}
+
+
 def run_core_benchmarks(json_path: str | None = None, *, quick: bool = False,
                         till_steps: int | None = None, hydrogel_steps: int | None = None,
                         scaling_steps: int | None = None,
@@ -108,13 +115,13 @@ def run_core_benchmarks(json_path: str | None = None, *, quick: bool = False,
     """Run the rod-core benchmarks; returns (and optionally writes as JSON) the figures.
 
     Defaults: Till's cantilever 12,500 steps, the hydrogel runs 1200 steps (120 s), 300 steps
-    per scaling point; quick: 1000 / 200 / 50 (a smoke run, figures less settled)."""
+    per scaling point; quick: 1000 / 200 / 50 (a smoke run, figures less settled). The returned
+    dict holds figures only; the file at ``json_path`` adds ``machine`` (:func:`machine_info`)."""
     till_steps = till_steps or (1000 if quick else 12500)
     hydrogel_steps = hydrogel_steps or (200 if quick else 1200)
     scaling_steps = scaling_steps or (50 if quick else 300)
     _warm_up()
-    out: dict = {"machine": platform.processor() or platform.machine(),
-                 "python": sys.version.split()[0]}
+    out: dict = {}
 
     sim = RodSimulator(till_cantilever())
     r = _timed(sim, till_steps)
@@ -176,7 +183,7 @@ def run_core_benchmarks(json_path: str | None = None, *, quick: bool = False,
     out["sweep_fitted_exponent"] = float(np.polyfit(np.log(ns), np.log(sw), 1)[0])
     if json_path:
         with open(json_path, "w", encoding="utf-8") as f:
-            json.dump(out, f, indent=2)
+            json.dump({"machine": machine_info(), **out}, f, indent=2)
     return out
 
 

@@ -9,7 +9,9 @@ the recorder, and their ratios; real-time deadline misses; the memory growth of 
 over a long lockstep soak.
 
 ``--system-only`` (under 3 min on the 2-core machine): the floor, the lockstep runs, their
-ratios, both in-process rates and ``rod_step_us``, side by side in one run.
+ratios, both in-process rates and ``rod_step_us``, side by side in one run. ``--system-parts``
+picks the distributed runs (``--quick --system-parts realtime``: every group of figures with a
+single launch, the smoke run tests/test_bench_cli.py makes).
 """
 from __future__ import annotations
 
@@ -84,6 +86,15 @@ def _load_average() -> float:
     return round(os.getloadavg()[0], 2)
 
 
+def _merge(figures: dict, part: dict, source: str) -> None:
+    """Add one part's figures; a name two parts both give would silently replace a measured
+    figure (or the ``machine`` entry) in the file, so it is an error."""
+    clash = sorted(figures.keys() & part.keys())
+    if clash:
+        raise ValueError(f"soft-arm bench: {source} gives figures already measured: {clash}")
+    figures.update(part)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="soft-arm bench", description=__doc__)
     p.add_argument("--json", type=Path, default=None, help="also write the figures here")
@@ -92,19 +103,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--system-only", action="store_true",
                    help="the DDS floor and the lockstep runs side by side, the in-process rates "
                         "and rod_step_us (no rod-core suite, no real-time or soak runs)")
+    p.add_argument("--system-parts", nargs="+", default=None,
+                   choices=("floor", "lockstep", "realtime", "soak"),
+                   help="only these runs of the distributed system (default: all of them; with "
+                        "--system-only: floor and lockstep)")
     p.add_argument("--quick", action="store_true", help="shorter runs (rough figures)")
     args = p.parse_args(argv)
     t0 = time.monotonic()
-    figures: dict = {"machine": {"python": platform.python_version(), "cpu": platform.processor(),
+    # the one "machine" entry: the parts' figures below carry none of their own
+    figures: dict = {"machine": {"python": platform.python_version(),
+                                 "cpu": platform.processor() or platform.machine(),
                                  "date": time.strftime("%Y-%m-%d %H:%M:%S"),
                                  "load_average_before": _load_average()}}
     only = ["closed_loop", "system"] if args.system_only else args.only
     if "core" in only:
         from cosserat_sim.bench import run_core_benchmarks
 
-        figures.update(run_core_benchmarks(quick=args.quick))
+        _merge(figures, run_core_benchmarks(quick=args.quick), "the rod core")
     if "closed_loop" in only:
-        figures.update(closed_loop_figures(5.0 if args.quick else 30.0))
+        _merge(figures, closed_loop_figures(5.0 if args.quick else 30.0), "the closed loop")
         figures["rod_step_us"] = rod_step_figures(ROD_STEPS_QUICK if args.quick else ROD_STEPS)
     if "system" in only:
         try:
@@ -112,9 +129,10 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError as exc:
             figures["system"] = f"not available: {exc}"
         else:
-            parts = ("floor", "lockstep") if args.system_only else \
+            parts = tuple(args.system_parts) if args.system_parts else \
+                ("floor", "lockstep") if args.system_only else \
                 ("floor", "lockstep", "realtime", "soak")
-            figures.update(run_system_benchmarks(quick=args.quick, only=parts))
+            _merge(figures, run_system_benchmarks(quick=args.quick, only=parts), "the system")
     figures["machine"].update(load_average_after=_load_average(),
                               wall_s=round(time.monotonic() - t0, 1))
     text = json.dumps(figures, indent=2)

@@ -12,6 +12,11 @@ process). One run of a few dozen lockstep steps exercises every check:
 - from step S on, segment ``SILENT_SEGMENT`` stops answering: after its bounded wait the driver must
   count it failed and keep stepping.
 
+The driver is given a fresh run key (``SOFT_ARM_RUN_KEY``, as `soft-arm launch` gives it), the
+suite tags every command it sends (the malformed ones too, so that the driver rejects them for
+what they are) and verifies each state's tag with its segment's key (``states_tagged``);
+``authenticate=False`` (``--insecure``) gives no key and checks no tag.
+
 Checks are named (``CHECKS``); each passes or fails with a reason. ``run_conformance`` returns a
 :class:`ConformanceReport`; ``main`` prints its table and exits 1 if any check failed. What is
 received is judged in soft_arm.conformance_checks (no ROS): states in full or sparse sensing,
@@ -45,7 +50,7 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from arm_interface import wire
+from arm_interface import command_auth, wire
 from arm_interface.config import load_arm
 from arm_interface.ros_wire import pack_command, qos_profile, stamp_ns, time_msg_from_ns
 
@@ -69,6 +74,22 @@ class _State:
     names: list[str]
     position: np.ndarray
     velocity: np.ndarray
+    tagged: bool | None = None  #: whether its tag verified under the segment key (None: no key)
+    frame_id: str = ""
+
+
+def _values_bytes(values) -> bytes:
+    """The bytes a tag covers of one value array: float64, little-endian (as on the wire)."""
+    return np.asarray(values, dtype="<f8").tobytes()
+
+
+def _verified(key: bytes, stamp: int, msg, values: bytes) -> bool:
+    """command_auth.verify, False on a frame_id it cannot compare (any text must fail here,
+    never raise in the suite's callback)."""
+    try:
+        return command_auth.verify(key, stamp, list(msg.name), values, msg.header.frame_id)
+    except (TypeError, ValueError):
+        return False
 
 
 class _Harness:
@@ -77,8 +98,11 @@ class _Harness:
     Callbacks run on one executor thread; delayed answers go out from timer threads.
     """
 
-    def __init__(self, context, arm, namespace: str, steps: int):
+    def __init__(self, context, arm, namespace: str, steps: int, run_key: str | None = None):
         self.arm = arm
+        #: segment -> key of its states and commands (None: no run key, nothing tagged)
+        self.keys = None if run_key is None else {
+            k: command_auth.segment_key(run_key, k) for k in range(1, arm.n_segments + 1)}
         self.ns = namespace
         self.steps = steps
         self.dt_ns = wire.seconds_to_nanoseconds(arm.dt)
@@ -154,9 +178,12 @@ class _Harness:
     def _on_state(self, k: int, msg) -> None:
         now = time.monotonic()
         stamp = stamp_ns(msg)
+        tagged = None if self.keys is None else _verified(
+            self.keys[k], stamp, msg, _values_bytes(msg.position) + _values_bytes(msg.velocity))
         with self.lock:
             self.states[k].append(_State(now, stamp, list(msg.name), np.array(msg.position, dtype=float),
-                                         np.array(msg.velocity, dtype=float)))
+                                         np.array(msg.velocity, dtype=float), tagged,
+                                         str(msg.header.frame_id)))
         step = int(round(stamp / self.dt_ns)) if self.dt_ns > 0 else 0
         if k == SILENT_SEGMENT and step >= self.silent_from:
             return
@@ -171,6 +198,7 @@ class _Harness:
     def _answer(self, k: int, stamp: int, step: int) -> None:
         msg = pack_command(stamp / 1e9, self.nodes[k], np.zeros((len(self.nodes[k]), 6)))
         time_msg_from_ns(stamp, msg.header.stamp)  # exactly the state's stamp, not via float seconds
+        self._tag(k, msg)
         try:
             self.cmd_pubs[k].publish(msg)
         except Exception as exc:  # context shut down while a delayed answer was pending
@@ -196,7 +224,14 @@ class _Harness:
             time_msg_from_ns(stamp - self.dt_ns, msg.header.stamp)
             effort[:] = 1e-3
         msg.effort = array.array("d", effort.tobytes())
+        self._tag(k, msg)
         return msg
+
+    def _tag(self, k: int, msg) -> None:
+        """Segment k's tag in a command's frame_id (the controller's, when a run key is given)."""
+        if self.keys is not None:
+            msg.header.frame_id = command_auth.tag(self.keys[k], stamp_ns(msg), list(msg.name),
+                                                   _values_bytes(msg.effort))
 
     # ---- queries ----------------------------------------------------------------------------
     def max_step(self, segments=None) -> int:
@@ -249,7 +284,8 @@ def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: st
                     domain_id: int = 90, steps: int = 24, namespace: str = wire.DEFAULT_NAMESPACE,
                     command_timeout: float = 0.6, startup_timeout: float = 120.0,
                     grace_s: float = 1.5, extra_env: dict[str, str] | None = None,
-                    log_dir: str | Path | None = None) -> ConformanceReport:
+                    log_dir: str | Path | None = None,
+                    authenticate: bool = True) -> ConformanceReport:
     """Run the conformance suite against a driver command line.
 
     driver_cmd: the driver's command line (string, shell-split, or argv list); the suite appends
@@ -263,6 +299,8 @@ def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: st
     that does not wait for its subscribers has lost its first states by then).
     extra_env: added to the driver's environment. log_dir: where the driver's stdout/stderr go
     (default: a new temporary directory, removed when every check passed).
+    authenticate: give the driver a fresh run key (SOFT_ARM_RUN_KEY), tag the commands and
+    check the states' tags (states_tagged); False: no key, no tag checked.
     """
     if steps < 8:
         raise ValueError(f"steps must be >= 8, got {steps}")
@@ -274,6 +312,11 @@ def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: st
     duration = 3600.0
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env.update(extra_env or {})
+    for name in (command_auth.RUN_KEY_ENV, command_auth.SEGMENT_KEY_ENV):
+        env.pop(name, None)  # the driver holds this run's key or none, never an inherited one
+    run_key = command_auth.new_run_key() if authenticate else None
+    if run_key is not None:
+        env[command_auth.RUN_KEY_ENV] = run_key
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # for this process's own participant
     own_log_dir = log_dir is None
     log_dir = Path(tempfile.mkdtemp(prefix="soft_arm_conformance_")) if own_log_dir else Path(log_dir)
@@ -286,7 +329,7 @@ def run_conformance(driver_cmd: str | Sequence[str] = DEFAULT_DRIVER, *, arm: st
     harness = None
     try:
         rclpy.init(context=context, domain_id=domain_id)
-        harness = _Harness(context, desc, namespace, steps)
+        harness = _Harness(context, desc, namespace, steps, run_key)
         _exercise(harness, proc, desc, namespace, steps, command_timeout, startup_timeout, grace_s, results)
     finally:
         results["shutdown"] = _stop_driver(proc)
@@ -411,15 +454,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--command-timeout", type=float, default=0.6, help="bounded lockstep wait asked of the driver, s")
     p.add_argument("--log-dir", default=None, help="keep the driver's stdout/stderr here (default: a temporary "
                                                    "directory, removed when every check passed)")
+    p.add_argument("--insecure", action="store_true",
+                   help="give the driver no run key and check no tag (default: a fresh key in "
+                        "SOFT_ARM_RUN_KEY; every state must carry its segment's tag)")
     args = p.parse_args(argv)
     if args.domain_id is None:
         env = os.environ.get("ROS_DOMAIN_ID", "")
         args.domain_id = int(env) if env.isdigit() else 90 + os.getpid() % 10
     report = run_conformance(args.driver, arm=args.arm, domain_id=args.domain_id, steps=args.steps,
-                             namespace=args.namespace, command_timeout=args.command_timeout, log_dir=args.log_dir)
+                             namespace=args.namespace, command_timeout=args.command_timeout, log_dir=args.log_dir,
+                             authenticate=not args.insecure)
     print(report.table())
     if not report.passed:
         print(f"\ndriver output: {report.log_dir}/driver.std{{out,err}}; stderr tail:\n" + report.driver_log[-1500:])
+    tags = report.check("states_tagged")
+    if not tags.passed:  # the last line: what a driver author must fix first
+        print(f"soft-arm conformance: {tags.reason}")
     return 0 if report.passed else 1
 
 

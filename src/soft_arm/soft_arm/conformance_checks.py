@@ -28,6 +28,8 @@ CHECKS: tuple[tuple[str, str], ...] = (
                     "in node order within the segment (full or sparse sensing), or none (a gap)"),
     ("stamps", "stamps 0, dt, 2 dt, ... on every segment, no gap, no repeat"),
     ("values_finite", "position: one per name, velocity: one per name or empty (no rates); finite"),
+    ("states_tagged", "given the run key (SOFT_ARM_RUN_KEY): every state's header.frame_id is its "
+                      "segment's tag (docs/hardware_driver.md section 12)"),
     ("clock", "/clock published, non-decreasing, consistent with the state stamps"),
     ("lockstep", "the next state never comes before every segment answered (one answer 0.3 s late)"),
     ("bad_commands_survive", "NaN / wrong length / unknown names / stale stamp: the driver keeps stepping"),
@@ -191,8 +193,9 @@ def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok
     else:
         results["waits_for_subscribers"] = (True, "every controller and the recorder got the state at t = 0")
 
-    # joint_names, values_finite
+    # joint_names, values_finite, states_tagged
     _check_names_and_values(h, states, results)
+    results["states_tagged"] = tags_result(getattr(h, "keys", None) is not None, states)
 
     # stamps: 0, dt, 2dt ... (nanosecond grid of round(i * dt * 1e9), 1 us tolerance)
     bad = []
@@ -301,6 +304,26 @@ def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok
         + (f"; keys missing: {missing}" if missing else "") if n_diag else "no /diagnostics message")
 
 
+
+
+def tags_result(keyed: bool, states: dict) -> tuple[bool, str]:
+    """(passed, one line) of the states_tagged check: with a run key (``keyed``) every state
+    received (``states``: segment -> received states, each with ``tagged``: whether its tag
+    verified under the segment's key) must carry its tag; without one nothing is checked."""
+    if not keyed:
+        return True, "not checked (--insecure: the driver was given no run key)"
+    received = [(k, s) for k, v in states.items() for s in v]
+    if not received:
+        return False, "no state received"
+    bad = [(k, s) for k, s in received if not s.tagged]
+    if not bad:
+        return True, f"{len(received)} states, each tagged with its segment's key"
+    segments = sorted({k for k, _ in bad})
+    k, first = bad[0]
+    frame = first.frame_id if len(first.frame_id) <= 24 else first.frame_id[:24] + "..."
+    return False, (f"states not tagged with the run key: {len(bad)} of {len(received)} (segments "
+                   f"{','.join(map(str, segments))}; segment {k} at t = {first.stamp / 1e9:g} s: "
+                   f"frame_id {frame!r})")
 
 
 _CHANNEL_NAME = re.compile(r"^(0|[1-9][0-9]*)(?:-(0|[1-9][0-9]*))?/([a-z]+)$")

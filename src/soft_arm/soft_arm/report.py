@@ -6,6 +6,12 @@ form a driver may publish its states (docs/hardware_driver.md section 2): full s
 channels (each scored against the reference averaged over its nodes), no strain rates, and gaps
 (counted per segment in ``sensing``, never interpolated). A metric that cannot be computed from
 what was recorded (the shape without a backbone) is null, with the reason in ``not_computed``.
+
+The run's reference and settling time come from the reference node's ``<ns>/scenario``. A bag
+without it is refused (one line, exit 2): scored anyway, it would be scored with a settling time
+that is not the run's (none, from t_0) against the recorded reference, and nothing would say so.
+``--allow-no-scenario`` scores such a bag (a reference that is none of the paper's scenarios)
+against its recorded reference from t_0, no settling time, no shape.
 """
 from __future__ import annotations
 
@@ -30,6 +36,11 @@ EXIT_INCOMPLETE = 1
 EXIT_UNREADABLE = 2
 
 
+class NoScenario(ValueError):
+    """The bag has no ``<ns>/scenario``, and scoring against the recorded reference from t_0 was
+    not asked for."""
+
+
 def scored_scenario(series: BagSeries):
     """The paper's reference (no ramp-in) the run is scored against, rebuilt from the reference
     node's ``<ns>/scenario`` JSON; None when the bag has none (a reference of its own: the
@@ -47,18 +58,23 @@ def scored_scenario(series: BagSeries):
         arm = load_arm(str(info["arm"]), **overrides)
         if float(info.get("tip_radius", 0.0)) > 0.0:
             arm = arm.replace(tip_radius=float(info["tip_radius"]))
+        if "source" in info:  # a goal run or a trajectory: the source rebuilds itself
+            from reference_gen.sources import build_source
+
+            return build_source(info["source"], arm).without_ramp()
         return get_scenario(str(info["scenario"]), arm,
                             amplitude_scale=float(info["amplitude_scale"]),
                             duration=float(info["duration"]))
-    except (KeyError, TypeError, ConfigError) as exc:
+    except (KeyError, TypeError, ValueError, ConfigError) as exc:
         raise ValueError(f"the recorded scenario description is unusable: {exc}") from None
 
 
-def metrics_from_series(series: BagSeries) -> dict:
+def metrics_from_series(series: BagSeries, allow_no_scenario: bool = False) -> dict:
     """metrics.json content from a bag, the same metrics as an in-process run's
     (soft_arm.metrics.scored_metrics) when the bag holds the scenario: NRMSE against the
     paper's reference after the settling time and over the whole run, shape, off-axis, mass
-    drift. Without it: NRMSE against the recorded reference over the samples where both exist.
+    drift. Without it, only with ``allow_no_scenario`` (else NoScenario): NRMSE against the
+    recorded reference over the samples where both exist, from t_0.
 
     Under full sensing without gaps every node is scored (as in-process); otherwise (sparse
     channels, gaps) every sensed channel against the reference averaged over its nodes, over the
@@ -67,6 +83,8 @@ def metrics_from_series(series: BagSeries) -> dict:
     reason in ``not_computed``.
     """
     scenario = scored_scenario(series)
+    if scenario is None and not allow_no_scenario:
+        raise NoScenario("the scenario the run's settling time and reference come from")
     if series.full_sensing:
         base, ok = _node_metrics(series, scenario)
     else:
@@ -76,6 +94,10 @@ def metrics_from_series(series: BagSeries) -> dict:
     # the simulator's (driver's) last status; the recorder publishes its own on /diagnostics
     driver = [d for d in series.diagnostics if d.get("name") != "soft_arm/recorder"]
     last = driver[-1] if driver else {}
+    if series.goal_statuses or (series.scenario or {}).get("scenario") == "goal":
+        from .goal_report import goal_metrics
+
+        base["goals"] = goal_metrics(series, scenario.arm if scenario is not None else None)
     return {
         **base,
         "sensing": _sensing(series),
@@ -265,11 +287,13 @@ def _write_json_atomically(path: Path, data: dict) -> None:
 
 
 def write_report(bag: Path, out_dir: Path, namespace: str = wire.DEFAULT_NAMESPACE,
-                 figures: bool = True, allow_incomplete: bool = False) -> dict:
+                 figures: bool = True, allow_incomplete: bool = False,
+                 allow_no_scenario: bool = False) -> dict:
     """Write metrics.json (and figures) for a bag into out_dir; returns the metrics.
 
-    Raises ReportError (one line) when the bag cannot be read, holds nothing to score, or is
-    incomplete (see soft_arm.completeness) without ``allow_incomplete``; then nothing is written.
+    Raises ReportError (one line) when the bag cannot be read, holds nothing to score, is
+    incomplete (see soft_arm.completeness) without ``allow_incomplete``, or has no
+    ``<ns>/scenario`` without ``allow_no_scenario``; then nothing is written.
     metrics.json is written last and atomically, so its presence means the report finished;
     with ``allow_incomplete`` it says ``"complete": false`` and lists what is missing.
     """
@@ -285,7 +309,13 @@ def write_report(bag: Path, out_dir: Path, namespace: str = wire.DEFAULT_NAMESPA
         raise ReportError(f"incomplete bag {bag}: {summary(completeness.problems)}; "
                           f"--allow-incomplete scores what was recorded", EXIT_INCOMPLETE)
     try:
-        metrics = metrics_from_series(series)
+        metrics = metrics_from_series(series, allow_no_scenario)
+    except NoScenario:
+        ns = wire.normalize_namespace(namespace)
+        raise ReportError(
+            f"no {ns}/scenario in {bag}: the run's settling time and reference are rebuilt "
+            f"from it (the reference node publishes it, latched); --allow-no-scenario scores "
+            f"the recorded reference from t_0 instead, with no settling time") from None
     except ValueError as exc:
         raise ReportError(f"nothing to score in {bag}: {exc}") from None
     metrics.update(complete=completeness.complete, missing=completeness.problems,
@@ -357,11 +387,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--allow-incomplete", action="store_true",
                    help="score an incomplete bag (metrics.json then says \"complete\": false)")
+    p.add_argument("--allow-no-scenario", action="store_true",
+                   help="score a bag without <ns>/scenario against its recorded reference, "
+                        "from t_0 (no settling time, no shape)")
     args = p.parse_args(argv)
     out = args.out or args.bag.parent / "report"
     try:
         m = write_report(args.bag, out, args.namespace, figures=not args.no_figures,
-                         allow_incomplete=args.allow_incomplete)
+                         allow_incomplete=args.allow_incomplete,
+                         allow_no_scenario=args.allow_no_scenario)
     except ReportError as exc:
         print(f"soft-arm report: error: {exc}", file=sys.stderr)
         return exc.status

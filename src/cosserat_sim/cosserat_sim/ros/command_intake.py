@@ -5,7 +5,12 @@ Commands (docs/hardware_driver.md section 7): a command is checked before anythi
 wrong length, unknown/missing names, NaN/Inf, or a stamp that is not the current sample (future,
 off the sample grid, a second answer) is *rejected*: it is no answer (lockstep keeps waiting for a
 valid one until the timeout), counted per kind (``rejected_length``, ``rejected_names``,
-``rejected_nonfinite``, ``rejected_stamp``, total ``rejected_commands``). An answer to an earlier
+``rejected_nonfinite``, ``rejected_stamp``, total ``rejected_commands``). With a run key, a
+command whose tag verifies but whose stamp is not newer than the newest taken from that segment
+in this run is a replay (``rejected_replay``): in lockstep only the current sample's first answer
+moves the plant, in real time only a command newer than the last one taken (and within the
+staleness bound); without a key, a real-time command older than the one held is rejected as
+``stamp``. Bytes that cannot be read at all count as ``rejected_malformed``. An answer to an earlier
 sample is *late* (``late_commands``), never applied; a failed segment's late answer to the previous
 sample shows its controller is alive, so it rejoins: the wait for the current sample includes it
 again. A valid command beyond the actuator limits, per node and component, is clamped to the
@@ -93,10 +98,22 @@ class CommandIntake:
         if actuation is None:
             self._reject(k, kind, f"{why} (stamp {t_ns / 1e9:.9f} s)")
             return
+        if self.keys is not None:
+            if not self.command_freshness.is_fresh(k, t_ns):
+                self._reject(k, "replay", (
+                    f"stamp {t_ns / 1e9:.9f} s is not newer than segment {k}'s newest "
+                    f"({self.command_freshness.newest(k) / 1e9:.9f} s)"))
+                return
+            self.command_freshness.accept(k, t_ns)
         if self.mode == "realtime":
             if t_ns > self.t_ns or not self._on_grid(t_ns):
                 self._reject(k, "stamp", f"stamp {t_ns / 1e9:.9f} s is ahead of the state "
                                          f"{self.t_ns / 1e9:.9f} s or off the sample grid")
+                return
+            held = self.latest.get(k)
+            if held is not None and t_ns <= held[0]:
+                self._reject(k, "stamp", f"stamp {t_ns / 1e9:.9f} s is not newer than the "
+                                         f"command held ({held[0] / 1e9:.9f} s)")
                 return
             self.latest[k] = (t_ns, self._clamp(k, actuation))
             return
@@ -129,6 +146,11 @@ class CommandIntake:
         if not self.pending:
             self._advance()
             self._pump()
+
+    def _on_command_error(self, k: int, exc: BaseException) -> None:
+        """A command callback that raised (arm_interface.intake.guarded): bytes no check
+        foresaw; rejected, the run goes on."""
+        self._reject(k, "malformed", f"unreadable command ({type(exc).__name__}: {exc})")
 
     def _actuator_limits(self) -> np.ndarray:
         """(N+1, 6) per-node, per-component limits (N: fx fy fz; N m: mx my mz). ``max_force``

@@ -15,24 +15,35 @@ default ``events`` (rclpy's EventsExecutor cannot pass message info).
 Completeness (DESIGN.md section 6): before step 0 the recorder publishes READY (-1) on its
 acknowledgement topic, every 0.25 s, once each segment's command subscription has matched a
 publisher (a run of 30 steps lasts a quarter of a second: a subscription still matching then
-misses the commands). After each state sample written, the recorder publishes on
+misses the commands) and it has written the run's ``documents`` (default ``['scenario',
+'description']``: ``<ns>/scenario`` and ``<ns>/description``, subscribed at start-up;
+``documents:=['']`` for none): a short run could otherwise end before a latched document
+reached the bag. After each state sample written, the recorder publishes on
 ``<ns>/recorder/ack`` (std_msgs/Int64, reliable) the stamp (ns) of the newest sample it holds
-from *every* segment; a lockstep simulator does not run more than its ``record_window`` ahead of
-it, so a stalled recorder pauses the run instead of losing samples. It counts gaps in each
+from *every* segment, and on ``<ns>/recorder/held`` the newest /clock and command of each
+segment it has written (cosserat_sim.ros.record_coverage; also at once when one of those comes
+after the states it belongs with); a lockstep simulator does not run more than its
+``record_window`` ahead of either, so a stalled recorder pauses the run instead of losing
+samples. It counts gaps in each
 state topic's stamps (losses, possible in real-time mode only) and reports them on
 /diagnostics (``soft_arm/recorder``: ``lost_samples``, ``state_samples``) once a second and at
 the end, and on stderr at the end.
 
 Only the run's own: given the run key (environment SOFT_ARM_RUN_KEY, as `soft-arm launch` does),
 a state or command whose HMAC tag is not its segment's is neither written nor acknowledged, only
-counted (``unauthentic_messages``): another run's tail on the same domain once stalled a run's
-acknowledgements for 30 s (its stamps were newer), and a rogue's commands are not the run's.
+counted (``unauthentic_messages``): another run's tail on the same domain would stall a run's
+acknowledgements (its stamps are newer), and a rogue's commands are not the run's. A genuine
+state or command whose stamp is not newer than the newest recorded on its topic is a replay:
+counted (``replayed_messages``), not written (arm_interface.intake.Freshness). Every callback
+survives any bytes (arm_interface.intake.guarded; ``malformed_messages``).
 The same holds for what decides how the bag is scored: ``<ns>/scenario`` (the reference node),
 ``<ns>/description`` and ``/diagnostics`` (the simulator) are recorded only when signed with
-the run's document key (arm_interface.command_auth.document_key; the recorder signs its own
+the run's document key (or, for a segment controller's own rejection counts, its segment key) (arm_interface.command_auth.document_key; the recorder signs its own
 status the same way): before, a second run refused on the same domain left its scenario and
 its simulator's refusal in the first run's bag, which was then scored as the wrong scenario
-with the other run's error.
+with the other run's error. ``<ns>/goal_status`` (the reference node's goal verdicts, which the
+report scores) is a document too; the goals themselves (``<ns>/goal``, ``<ns>/goal_path``)
+come from any user and are recorded as they arrive, all three subscribed at start-up.
 
 Exit: 0 on SIGINT/SIGTERM or when the driver has been gone from the graph for 1 s (a killed
 launcher leaves no recorder behind); 1 when the bag cannot be written (a full disk: one line);
@@ -53,9 +64,9 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from std_msgs.msg import Int64
+from std_msgs.msg import Int64, Int64MultiArray
 
-from arm_interface import command_auth, wire
+from arm_interface import command_auth, intake, wire
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
     DRIVER_ALIVE_SUFFIX,
@@ -71,6 +82,8 @@ from arm_interface.ros_params import (
 from arm_interface.ros_wire import diagnostics_signed_by, qos_profile, sign_diagnostics
 from arm_interface.wire_bytes import TagCheck
 from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
+from cosserat_sim.ros.record_coverage import RECORDER_HELD_SUFFIX, HeldStamps
+from cosserat_sim.ros.recorder_spin import spin_until_signal
 from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
 
 #: a state stamp more than this many sample periods after the last is not the driver's next sample
@@ -82,6 +95,12 @@ READY = -1
 
 #: Subscriber history depth: large, so a burst is not overwritten before the callback runs.
 RECORD_DEPTH = 1000
+
+#: The run's documents under the namespace (std_msgs/String JSON, latched): the reference
+#: node's scenario (what the report rebuilds the reference and the settling time from) and the
+#: driver's description (n_steps, dt: what completeness is checked against).
+DOCUMENTS = ("scenario", "description")
+LATCHED = wire.QosSpec("reliable", "transient_local", "keep_last", 1)
 
 
 class RecorderNode(Node):
@@ -97,6 +116,11 @@ class RecorderNode(Node):
             raise ParameterError("arm.n_segments", f"expected an integer >= 1, got {n_segments}")
         if not period > 0.0:
             raise ParameterError("discovery_period", f"expected a number > 0 (s), got {period}")
+        documents = [str(d).strip() for d in self.declare_parameter(
+            "documents", list(DOCUMENTS)).value if str(d).strip()]
+        if any(d not in DOCUMENTS for d in documents):
+            raise ParameterError("documents", f"expected names among {list(DOCUMENTS)} (or "
+                                              f"[''] for none), got {documents}")
         self.executor_kind = str(self.declare_parameter("executor", "events").value)
         if self.executor_kind not in ("events", "single"):
             raise BagError(f"parameter 'executor' must be 'events' or 'single', got "
@@ -112,6 +136,9 @@ class RecorderNode(Node):
         except ValueError:
             raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
         self.unauthentic = 0
+        self.replayed = 0
+        self.malformed = 0
+        self.freshness = intake.Freshness()  # per tagged state and command topic
         self.bag = BagWriter(self.output)
         self._subscriptions_by_topic: dict[str, object] = {}
         self._skipped: set[str] = set()
@@ -130,6 +157,12 @@ class RecorderNode(Node):
         self.ack_pub = self.create_publisher(Int64, self.namespace + RECORDER_ACK_SUFFIX,
                                              leased_qos())  # its death shows within 1 s
         self.ack_msg = Int64()
+        self.held = HeldStamps(wire.CLOCK_TOPIC, {k: wire.command_topic(k, self.namespace)
+                                                  for k in range(1, n_segments + 1)})
+        self.held_pub, self.held_msg = self.create_publisher(
+            Int64MultiArray, self.namespace + RECORDER_HELD_SUFFIX, leased_qos()), Int64MultiArray()
+        #: the documents READY waits for -> whether one is written (signed, with a run key)
+        self.documents_held = {f"{self.namespace}/{d}": False for d in documents}
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
                                                      qos_profile("diagnostics"))
         self.driver = DriverWatch(self, wire.state_topic(1, self.namespace), self.namespace)
@@ -137,6 +170,17 @@ class RecorderNode(Node):
         for topic, type_str in wire.segment_topics(n_segments, self.namespace).items():
             kind = wire.topic_kind(topic, self.namespace)
             self._subscribe(topic, type_str, wire.qos_spec(kind))
+        # the documents that decide how the bag is scored, subscribed now rather than found by
+        # graph discovery: a short run can end, and its reference node exit, before the
+        # discovery poll sees the topic, and the scenario (latched) is then never recorded
+        for d in DOCUMENTS:
+            self._subscribe(f"{self.namespace}/{d}", "std_msgs/msg/String", LATCHED)
+        # goals and their statuses, for the same reason: a goal sent by `ros2 topic pub --once`
+        # comes and goes between two discovery polls
+        for kind, type_str in (("goal", wire.GOAL_TYPE), ("goal_path", wire.GOAL_PATH_TYPE),
+                               ("goal_status", wire.GOAL_STATUS_TYPE)):
+            self._subscribe(self.namespace + getattr(wire, f"{kind.upper()}_SUFFIX"), type_str,
+                            wire.qos_spec(kind))
         self.discovery_period = period
         self._discover()
         # acknowledgements are monotonic, so repeating the newest is harmless; it recovers one
@@ -157,7 +201,8 @@ class RecorderNode(Node):
     def _in_scope(self, topic: str) -> bool:
         if topic in (wire.CLOCK_TOPIC, wire.DIAGNOSTICS_TOPIC):
             return True
-        if topic in (self.namespace + RECORDER_ACK_SUFFIX, self.namespace + DRIVER_ALIVE_SUFFIX):
+        if topic in (self.namespace + RECORDER_ACK_SUFFIX, self.namespace + RECORDER_HELD_SUFFIX,
+                     self.namespace + DRIVER_ALIVE_SUFFIX):
             return False  # its own acknowledgements; the driver's liveliness (no messages)
         if not self.namespace:
             return topic not in ("/rosout", "/parameter_events")
@@ -196,7 +241,13 @@ class RecorderNode(Node):
                 now = time.time_ns()
                 write(_topic, data, now, now, _k)
 
-        self._subscriptions_by_topic[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+        self._subscriptions_by_topic[topic] = self.create_subscription(
+            cls, topic, intake.guarded(on_message, self._on_callback_error), qos, raw=True)
+
+    def _on_callback_error(self, exc: BaseException) -> None:
+        self.malformed += 1
+        self.get_logger().warning(f"a message that could not be read ({type(exc).__name__}: "
+                                  f"{exc}; {self.malformed} so far)", throttle_duration_sec=1.0)
 
     def _clock_writer(self, write):
         """``write`` for /clock that also keeps its newest stamp (sim_time_ns)."""
@@ -209,20 +260,30 @@ class RecorderNode(Node):
 
     def _authentic_writer(self, k: int, kind: str):
         """``_write`` for segment k's ``kind`` topic that drops (and counts) what its tag does
-        not prove to be the run's own."""
+        not prove to be the run's own, and a genuine message not newer than the newest written
+        on the topic (a replay)."""
         authentic = self.tags.authentic
+        freshness = self.freshness
 
         def write(topic: str, data: bytes, log_ns: int, publish_ns: int, seg: int) -> None:
-            if authentic(k, kind, data):
-                self._write(topic, data, log_ns, publish_ns, seg)
-            else:
+            if not authentic(k, kind, data):
                 self.unauthentic += 1
+                return
+            # a tag verified, so the bytes are a well-formed JointState: the stamp follows the
+            # 4-byte encapsulation header (int32 sec, uint32 nanosec)
+            sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+            stamp = sec * 1_000_000_000 + nanosec
+            if not freshness.is_fresh(topic, stamp):
+                self.replayed += 1
+                return
+            freshness.accept(topic, stamp)
+            self._write(topic, data, log_ns, publish_ns, seg)
         return write
 
     def _documents(self) -> tuple[str, ...]:
         """The topics whose messages must carry the run's document tag."""
         return (wire.DIAGNOSTICS_TOPIC, self.namespace + "/scenario",
-                self.namespace + "/description")
+                self.namespace + "/description", self.namespace + wire.GOAL_STATUS_SUFFIX)
 
     def _document_writer(self, topic: str, cls):
         """``_write`` for a run document's topic that drops (and counts) what the run's document
@@ -231,13 +292,15 @@ class RecorderNode(Node):
 
         key = self.document_key
 
+        segment_keys = self.tags.keys if self.tags is not None else {}
+
         def signed(data: bytes) -> bool:
             try:
                 msg = deserialize_message(data, cls)
             except Exception:  # noqa: BLE001 - bytes that are no such message: not the run's
                 return False
             if topic == wire.DIAGNOSTICS_TOPIC:
-                return diagnostics_signed_by(key, msg)
+                return diagnostics_signed_by(key, msg) or _controller_signed(msg, segment_keys)
             return command_auth.verify_json(key, topic, msg.data)
 
         def write(topic_: str, data: bytes, log_ns: int, publish_ns: int, seg: int) -> None:
@@ -257,6 +320,10 @@ class RecorderNode(Node):
             return
         if k:
             self._state_written(k, data)
+        elif self.held.written(topic, data, self.acked_ns):
+            self._publish_held()
+        elif topic in self.documents_held:
+            self.documents_held[topic] = True
 
     def _state_written(self, k: int, data: bytes) -> None:
         """Count segment k's sample (gaps are losses) and acknowledge what every segment has."""
@@ -292,12 +359,21 @@ class RecorderNode(Node):
             self.acked_ns = ack
             self.ack_msg.data = ack
             self.ack_pub.publish(self.ack_msg)
+            self._publish_held()
+
+    def _publish_held(self) -> None:
+        """What is written of /clock and every command topic (cosserat_sim.ros.record_coverage)."""
+        self.held_msg.data = self.held.message_data(self.acked_ns)
+        self.held_pub.publish(self.held_msg)
 
     def _repeat_ack(self) -> None:
         if self.acked_ns >= 0:
             self.ack_pub.publish(self.ack_msg)
-        elif self._commands_matched():
-            self.ack_pub.publish(Int64(data=READY))  # nothing held yet, but nothing would be lost
+            self._publish_held()
+        elif self._commands_matched() and all(self.documents_held.values()):
+            # nothing held yet, but nothing would be lost, and the run's documents are in
+            self.ack_pub.publish(Int64(data=READY))
+            self._publish_held()
 
     def _commands_matched(self) -> bool:
         """Whether every segment's command subscription has matched a publisher (a controller's):
@@ -318,6 +394,7 @@ class RecorderNode(Node):
                   "messages": self.bag.message_count, "acknowledged_time_s": self.acked_ns / 1e9,
                   "out_of_sequence_samples": sum(self.out_of_sequence.values()),
                   "unauthentic_messages": self.unauthentic,
+                  "replayed_messages": self.replayed, "malformed_messages": self.malformed,
                   **{f"lost_samples_segment_{k}": v for k, v in self.lost.items()}}
         msg = DiagnosticArray()
         msg.header.stamp.sec, msg.header.stamp.nanosec = wire.split_nanoseconds(self.sim_time_ns)
@@ -362,76 +439,36 @@ class RecorderNode(Node):
         print(f"[recorder] closed {self.bag.path}: {self.bag.message_count} messages, "
               f"{sum(self.samples.values())} state samples, {lost} lost"
               + (f", {self.unauthentic} not the run's (tags that do not verify): not recorded"
-                 if self.unauthentic else ""), file=sys.stderr, flush=True)
+                 if self.unauthentic else "")
+              + (f", {self.replayed} replays of the run's own: not recorded"
+                 if self.replayed else "")
+              + (f", {self.malformed} unreadable" if self.malformed else ""),
+              file=sys.stderr, flush=True)
 
 
-def spin_until_signal(node: "RecorderNode", stop: StopSignal, drain_s: float = 1.0) -> None:
-    """Spin until SIGINT/SIGTERM, the driver's disappearance or a write error, then keep taking
-    what already reached the recorder's readers (until nothing new arrives for 0.1 s, at most
-    ``drain_s``), so a stop loses nothing.
-
-    ``executor`` parameter ``events`` (default): rclpy.experimental.EventsExecutor, spun in
-    bounded slices of 0.1 s; graph discovery, the driver watch, the diagnostics and the bag's
-    periodic flush run between slices, not from timers (with the wheels on this machine the
-    EventsExecutor's timers never fire and spin() without a timeout busy-waits). It halves the
-    recorder's CPU time: 1.7-1.9 ms per lockstep step (about 18 messages) against 3.2-3.7 ms
-    with the default executor, whose wait-set rebuild dominated the profile (py-spy; measured
-    with soft_arm.system_bench's launch on this 2-core machine). ``single``:
-    SingleThreadedExecutor with timers.
-    """
-    if node.executor_kind == "events":
-        from rclpy.experimental import EventsExecutor
-        from rclpy.task import Future
-
-        executor = EventsExecutor()
-        never = Future()
-        next_discovery = [time.monotonic() + node.discovery_period]
-
-        def spin_once(timeout: float) -> None:
-            executor.spin_until_future_complete(never, timeout_sec=timeout)
-            if node.write_error is None:
-                try:
-                    node.bag.maybe_flush()
-                except (OSError, BagError) as exc:
-                    node.write_error = f"cannot write the bag {node.bag.path}: {exc}"
-            now = time.monotonic()
-            if now >= next_discovery[0]:
-                next_discovery[0] = now + node.discovery_period
-                node._discover()
-    else:
-        executor = rclpy.executors.SingleThreadedExecutor()
-
-        def spin_once(timeout: float) -> None:
-            executor.spin_once(timeout_sec=timeout)
-    executor.add_node(node)
+def _controller_signed(msg, segment_keys: dict[int, bytes]) -> bool:
+    """Whether a DiagnosticArray is segment controller k's own report (its statuses named
+    ``soft_arm/segment_controller_<k>``), signed with segment k's key."""
+    prefix = "soft_arm/segment_controller_"
     try:
-        while not stop.requested and rclpy.ok() and node.write_error is None:
-            spin_once(0.1)
-            now = time.monotonic()
-            if now >= node.next_diagnostics:
-                node.next_diagnostics = now + 1.0
-                node.publish_diagnostics()
-            if node.driver.check():
-                print(f"[recorder] the driver is gone ({node.driver.reason}): closing the bag",
-                      file=sys.stderr, flush=True)
-                break
-        deadline = time.monotonic() + drain_s
-        last, quiet_since = node.bag.message_count, time.monotonic()
-        while rclpy.ok() and time.monotonic() < deadline and time.monotonic() - quiet_since < 0.1:
-            spin_once(0.02)
-            if node.bag.message_count != last:
-                last, quiet_since = node.bag.message_count, time.monotonic()
-        if node.write_error is None:
-            node.publish_diagnostics(final=True)
-            spin_once(0.02)
-    finally:
-        executor.shutdown()
+        names = {st.name for st in msg.status}
+        if len(names) != 1:
+            return False
+        name = next(iter(names))
+        if not name.startswith(prefix) or not name[len(prefix):].isdigit():
+            return False
+        key = segment_keys.get(int(name[len(prefix):]))
+    except (TypeError, ValueError, AttributeError):
+        return False
+    return key is not None and diagnostics_signed_by(key, msg)
 
 
 def main(args: list[str] | None = None) -> None:
     from arm_interface.ros_params import die_with_parent
+    from arm_interface.ros_time import harden_time_source
 
     die_with_parent()
+    harden_time_source()  # before any node: a /clock must not end this one
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal(hard_exit_s=10.0)
     try:

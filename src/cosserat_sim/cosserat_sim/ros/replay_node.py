@@ -11,6 +11,11 @@ recorded step t_i, and
 - ``realtime``: plays one step per recorded dt of wall time; a command is compared when it comes,
   if its stamp is a step already played.
 
+Given the run key (environment SOFT_ARM_RUN_KEY, as `soft-arm launch --driver` and `soft-arm
+conformance` give it), each state is re-tagged with this run's segment key (the recorded tags are
+the recording run's) and a command whose tag does not verify is rejected before any other check,
+as the simulator does (docs/hardware_driver.md section 12).
+
 It applies nothing and records nothing. Every command is compared with the command the bag holds
 for the same segment and stamp: ``/diagnostics`` carries, after each step, the largest absolute
 difference |command - recorded| of that step (``step_max_abs_diff``, N or N m, and per segment
@@ -33,6 +38,7 @@ Run: ``python -m cosserat_sim.ros.replay_node --ros-args -p bag:=out/run1/bag``
 """
 from __future__ import annotations
 
+import os
 import sys
 import time as wallclock
 from dataclasses import dataclass, field
@@ -47,7 +53,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from arm_interface import wire
+from arm_interface import command_auth, wire
 from arm_interface.ros_wire import WireError, qos_profile, stamp_ns, time_msg_from_ns, unpack_command, unpack_state
 from arm_interface.config import ParameterError
 from cosserat_sim.ros.startup import WaitList, missing_subscribers
@@ -197,6 +203,18 @@ class ReplayNode(Node):
         except (ValueError, OSError) as exc:  # exit 1 (the bag cannot be played), not 2
             raise RuntimeError(f"cannot play bag {p['bag']}: {exc}") from None
         self.segments = self.run.segments
+        run_key = os.environ.get(command_auth.RUN_KEY_ENV, "")
+        try:
+            self.keys = ({k: command_auth.segment_key(run_key, k) for k in self.segments}
+                         if run_key else None)
+        except ValueError:
+            raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
+        if self.keys is not None:  # tagged once here: the hot path publishes them as they are
+            for k in self.segments:
+                for msg in self.run.states[k]:
+                    msg.header.frame_id = command_auth.tag(
+                        self.keys[k], stamp_ns(msg), list(msg.name),
+                        bytes(msg.position) + bytes(msg.velocity))
         self.wait = WaitList.parse(p["wait_for_subscribers"], max(self.segments))
 
         self.clock_pub = self.create_publisher(Clock, wire.CLOCK_TOPIC, qos_profile("clock"))
@@ -281,6 +299,10 @@ class ReplayNode(Node):
 
     def _on_command(self, k: int, msg: JointState) -> None:
         t_ns = stamp_ns(msg)
+        if self.keys is not None and not command_auth.verify(
+                self.keys[k], t_ns, msg.name, bytes(msg.effort), msg.header.frame_id):
+            self.rejected += 1  # not from segment k's controller of this run
+            return
         if not self.started or t_ns > self.t_ns:
             self.rejected += 1  # not a stamp of a step played so far
             return

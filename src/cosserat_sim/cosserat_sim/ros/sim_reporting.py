@@ -15,7 +15,7 @@ from arm_interface import command_auth, wire
 from arm_interface.cdr import PoseArrayEncoder
 from arm_interface.ros_wire import sign_diagnostics, time_msg
 
-REJECTION_KINDS = ("auth", "length", "names", "nonfinite", "stamp")
+REJECTION_KINDS = ("auth", "length", "names", "nonfinite", "stamp", "replay", "malformed")
 
 
 class SimulatorReporting:
@@ -82,6 +82,7 @@ class SimulatorReporting:
             "rejected_commands": self._rejected(),
             **{f"rejected_{c}": self._rejected(kind=c) for c in REJECTION_KINDS},
             "late_commands": sum(self.late.values()),
+            "ignored_acks": self.ignored_acks,
             "clamped_commands": sum(self.clamped.values()),
             "rejoins": sum(self.rejoins.values()),
             "max_force": self.max_force,

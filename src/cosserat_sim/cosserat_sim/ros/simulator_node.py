@@ -40,8 +40,11 @@ Completeness (lockstep): the recorder acknowledges on ``<ns>/recorder/ack`` (std
 stamp, ns, of the newest state sample it holds from every segment) and the simulator publishes
 sample i only once sample i - ``record_window`` is acknowledged, and ends only once the last
 one is: a stalled recorder pauses the run instead of losing samples (the publishers' history of
-10 always holds the unacknowledged ones). A recorder gone from the graph, or silent for
-``record_timeout_s``, stops the run (exit 1). Real-time: never paced by the recorder; the lag is
+10 always holds the unacknowledged ones). The same holds for the /clock of that sample and
+every command taken up to it, from the recorder's ``<ns>/recorder/held``
+(cosserat_sim.ros.record_coverage: a command the recorder lags on while the states flow would
+otherwise be pushed out of its controller's history). A recorder gone from the graph, or
+silent for ``record_timeout_s``, stops the run (exit 1). Real-time: never paced by the recorder; the lag is
 reported (``recorder_lag_steps``, ``recorder_lag_max_steps``), losses by the recorder itself.
 
 Authenticity: with a run key (environment, arm_interface.command_auth) every state is tagged and
@@ -73,10 +76,10 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Int64, String
+from std_msgs.msg import Int64, Int64MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
-from arm_interface import command_auth, wire
+from arm_interface import command_auth, intake, wire
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (
     advertise_driver,
@@ -99,6 +102,7 @@ from cosserat_sim.ros.startup import (
     vanished,
 )
 from cosserat_sim.ros.command_intake import CommandIntake
+from cosserat_sim.ros.record_coverage import RECORDER_HELD_SUFFIX, Coverage
 from cosserat_sim.ros.sim_parameters import SimulatorParameters
 from cosserat_sim.ros.sim_reporting import REJECTION_KINDS, SimulatorReporting
 from cosserat_sim.simulator import RodSimulator
@@ -222,8 +226,9 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         for k in self.segments:
             self.command_subs[k] = self.create_subscription(
                 JointState, wire.command_topic(k, ns),
-                (lambda data, k=k: self._on_command_bytes(k, data)), qos_profile("command"),
-                raw=True)
+                intake.guarded((lambda data, k=k: self._on_command_bytes(k, data)),
+                               (lambda exc, k=k: self._on_command_error(k, exc))),
+                qos_profile("command", wire.ACTING_READER_DEPTH), raw=True)
         # the recorder's acknowledgements (lockstep back-pressure, DESIGN.md section 6)
         self.recorder = "recorder" if "recorder" in self.wait.observers else None
         self.record_ack_ns = -1
@@ -234,8 +239,15 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.ack_sub = None
         if self.recorder is not None:
             self.ack_sub = self.create_subscription(
-                Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX, self._on_record_ack,
-                leased_qos())
+                Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX,
+                intake.guarded(self._on_record_ack, self._on_ack_error), leased_qos())
+        # and what it holds of /clock and the commands (cosserat_sim.ros.record_coverage)
+        self.coverage: Coverage | None = Coverage(self.n_segments)
+        self.held_sub = None
+        if self.recorder is not None:
+            self.held_sub = self.create_subscription(
+                Int64MultiArray, wire.normalize_namespace(ns) + RECORDER_HELD_SUFFIX,
+                intake.guarded(self._on_record_held, self._on_ack_error), leased_qos())
         self.heartbeat = advertise_driver(self, ns)  # the other nodes watch it (DriverWatch)
         self.state_msgs = {k: JointState() for k in self.segments}  # sensor-model states
         # the hot path: states and commands as bytes (arm_interface.wire_bytes)
@@ -258,6 +270,8 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.heard_last_step: list[int] = []
         self.latest: dict[int, tuple[int, np.ndarray]] = {}
         self.rejections = {k: dict.fromkeys(REJECTION_KINDS, 0) for k in self.segments}
+        self.command_freshness = intake.Freshness()  # per segment, tagged commands only
+        self.ignored_acks = 0
         self.last_rejection = {k: "" for k in self.segments}
         self.late = {k: 0 for k in self.segments}
         self.clamped = {k: 0 for k in self.segments}
@@ -347,7 +361,8 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
                 and now - self.matched_since < ACK_DISCOVERY_S):
             return  # the recorder is matched; its acknowledgement publisher may be on its way
         if (self.ack_sub is not None and self.ack_sub.get_publisher_count() >= 1
-                and (not self.recorder_ready or self.backbone_pub.get_subscription_count() < 1)):
+                and (not self.recorder_ready or self.backbone_pub.get_subscription_count() < 1
+                     or not self.coverage.heard)):
             # the recorder says READY once every command publisher is matched (else a short
             # run's first commands could go unrecorded); its backbone subscription too
             if now - self.matched_since < RECORDER_READY_S:
@@ -355,9 +370,10 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
             if not self.ready_warned:
                 self.ready_warned = True
                 self.get_logger().warning(
-                    f"the recorder has not matched every command publisher and the backbone "
-                    f"within {RECORDER_READY_S:g} s: starting; early messages may be missing "
-                    f"from the bag")
+                    f"the recorder has not said READY (every command publisher matched, the "
+                    f"run's documents in the bag) and matched the backbone within "
+                    f"{RECORDER_READY_S:g} s: starting; early messages may be missing from the "
+                    f"bag")
         self.startup_timer.cancel()
         self._start()
 
@@ -371,6 +387,15 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
             self.destroy_subscription(self.ack_sub)
             self.ack_sub = None
             self.recorder = None
+        if self.held_sub is not None and (self.recorder is None or (
+                not self.coverage.heard and self.held_sub.get_publisher_count() < 1)):
+            if self.recorder is not None:
+                self.get_logger().warning(
+                    f"the recorder does not say what it holds on {self.held_sub.topic_name}: "
+                    f"lockstep waits for its states only, so a command it lags on can be lost")
+            self.destroy_subscription(self.held_sub)
+            self.held_sub = None
+            self.coverage = None
         if self.wait.any_controller or self.wait.controllers:
             # segment k's controller, as matched now: later publishers on command k are foreign
             self.matched_command_gids = {
@@ -392,10 +417,13 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
 
     # ---- per step ---------------------------------------------------------------------------
     def _recorder_holds(self, step: int) -> bool:
-        """Whether the recorder acknowledged the sample of ``step`` (always, without one)."""
+        """Whether the recorder acknowledged the sample of ``step`` (always, without one): its
+        states, and its /clock and every command taken up to it when the recorder says what it
+        holds of those (cosserat_sim.ros.record_coverage)."""
         if self.recorder is None or self.record_window <= 0 or step < 0:
             return True
-        return self.record_ack_ns >= wire.seconds_to_nanoseconds(step * self.dt)
+        t_ns = wire.seconds_to_nanoseconds(step * self.dt)
+        return self.record_ack_ns >= t_ns and (self.coverage is None or self.coverage.holds(t_ns))
 
     def _pump(self) -> None:
         """Publish the pending sample as soon as the recorder allows (lockstep: sample i once
@@ -437,13 +465,39 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.blocked_since = None
         self._finish_run(wallclock.perf_counter())
 
+    def _on_ack_error(self, exc: BaseException) -> None:
+        self.ignored_acks += 1
+        self.get_logger().warning(f"ignored an unreadable acknowledgement ({type(exc).__name__}: "
+                                  f"{exc})", throttle_duration_sec=1.0)
+
     def _on_record_ack(self, msg: Int64) -> None:
+        if msg.data > self.t_ns or msg.data < -1:  # -1: the recorder's READY
+            # no recorder acknowledges a sample not yet published: not the recorder's
+            self.ignored_acks += 1
+            self.get_logger().warning(
+                f"ignored an acknowledgement of t = {msg.data / 1e9:.9f} s, beyond the newest "
+                f"sample published (t = {self.t_ns / 1e9:.9f} s)", throttle_duration_sec=1.0)
+            return
         self.last_ack_wall = wallclock.perf_counter()
         self.recorder_ready = True
         if msg.data <= self.record_ack_ns:
             return
         self.record_ack_ns = int(msg.data)
         if self.done.done() or not self.started:
+            return
+        if self.finishing:
+            self._finish_when_recorded()
+        elif self.to_publish:
+            self._pump()
+
+    def _on_record_held(self, msg: Int64MultiArray) -> None:
+        if self.coverage is None:
+            return
+        advanced = self.coverage.update(msg.data, self.t_ns)
+        if advanced is None:  # not a recorder's: the wrong length, or a stamp not yet published
+            self.ignored_acks += 1
+            return
+        if not advanced or self.done.done() or not self.started:
             return
         if self.finishing:
             self._finish_when_recorded()
@@ -578,6 +632,8 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
                 self.offset[self.row_slices[k]] = 0.0
                 self.zeroed_steps[k] += 1
         self.heard_last_step = heard
+        if self.coverage is not None and self.mode == "lockstep":
+            self.coverage.took(self.t_ns, heard)
         t_next = (self.step_index + 1) * self.dt
         try:
             if (self.test_tip_force is not None and not self.test_tip_force_applied
@@ -665,8 +721,10 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from arm_interface.ros_params import StopSignal, close_node, die_with_parent, freeze_heap
+    from arm_interface.ros_time import harden_time_source
 
     die_with_parent()
+    harden_time_source()  # before any node: a /clock must not end this one
     rclpy.init(args=sys.argv if argv is None else argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal()

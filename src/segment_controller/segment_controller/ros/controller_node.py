@@ -26,15 +26,19 @@ unless remapped (``-r __node:=...``), so config/nodes.yaml's per-node keys apply
 Run: ``python -m segment_controller.ros.controller_node --ros-args -p segment:=3
 -r __ns:=/arm``
 
-Only the matched driver: with a segment key (environment, arm_interface.command_auth) a state
-whose tag does not verify is dropped and counted; every command is tagged. A state stamp that
-is not the next sample (a jump ahead or back) restarts the law; only an exact repeat is skipped,
-so no stamp, however far in the future, silences the controller. The node exits (0) when the
-driver has been gone from the graph for 1 s, and on SIGINT/SIGTERM.
+Only the matched driver, only once: with a segment key (environment, arm_interface.command_auth)
+a state or reference whose tag does not verify is dropped, and so is a tagged state whose stamp
+is not newer than the newest accepted, or a tagged reference window that does not start after
+the newest held (a replay: arm_interface.intake.Freshness); every command is tagged. Without a
+key a state stamp that is not the next sample (a jump ahead or back) restarts the law and only
+an exact repeat is skipped, so no untagged stamp, however far in the future, silences the
+controller. Every callback survives any bytes (arm_interface.intake.guarded); rejections are
+counted per kind and published on /diagnostics (``soft_arm/segment_controller_<k>``, signed
+with the segment key) at most once a second while they grow, and at exit. The node exits (0)
+when the driver has been gone from the graph for 1 s, and on SIGINT/SIGTERM.
 """
 from __future__ import annotations
 
-import hmac
 import os
 import sys
 import time
@@ -44,15 +48,16 @@ import numpy as np
 import rclpy
 from rclpy.node import Node
 from rclpy.task import Future
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from arm_interface import command_auth, wire
-from arm_interface.cdr import CdrError
+from arm_interface import command_auth, intake, wire
 from arm_interface.ros_wire import (
     WireError,
     duration_ns,
     qos_profile,
+    sign_diagnostics,
     stamp_ns,
     time_ns,
     unpack_measurement,
@@ -83,6 +88,19 @@ from segment_controller.ros import declare_gain_parameters
 STAMP_TOLERANCE_NS = 1000
 
 
+class _Untagged(WireError):
+    """A reference window whose tag does not verify."""
+
+
+#: kinds of rejected message a controller reports (arm_interface.intake)
+REJECTION_KINDS = (intake.MALFORMED, intake.UNTAGGED, intake.REPLAYED, intake.LAYOUT,
+                   intake.NONFINITE)
+#: reference windows held at most (only windows that still reach the current sample are kept)
+MAX_WINDOWS = 64
+#: s between two /diagnostics messages of a controller's rejections while they grow
+REJECTIONS_PERIOD_S = 1.0
+
+
 class _Trajectory:
     """One received reference window: integer-ns sample times and the (T, n, 6) arrays."""
 
@@ -93,10 +111,9 @@ class _Trajectory:
         start = time_ns(msg.header.stamp)
         self.t_ns = np.array([start + duration_ns(p.time_from_start) for p in msg.points],
                              dtype=np.int64)
-        if key is not None and not hmac.compare_digest(
-                command_auth.reference_tag(key, self.t_ns, msg.joint_names, strain, rate, accel),
-                str(msg.header.frame_id)):
-            raise WireError("not tagged with this segment's key (not the run's reference node)")
+        if key is not None and not command_auth.verify_reference(
+                key, self.t_ns, msg.joint_names, strain, rate, accel, msg.header.frame_id):
+            raise _Untagged("not tagged with this segment's key (not the run's reference node)")
         self.strain = strain
         self.rate = rate if rate is not None else np.zeros_like(strain)
         self.accel = accel if accel is not None else np.zeros_like(strain)
@@ -215,7 +232,13 @@ class SegmentControllerNode(Node):
         del arm
         self.nodes = tuple(self.controller.nodes)
         ns, k = self.params.namespace, self.segment_index
-        self.trajectories: list[_Trajectory] = []  # newest last, at most 2
+        #: the windows held, newest last: every one that still reaches the newest state answered
+        #: (a reference node whose clock is pushed ahead publishes its windows early, and none
+        #: of them may push out the window of the current sample)
+        self.trajectories: list[_Trajectory] = []
+        self.rejections = intake.Rejections()
+        self.freshness = intake.Freshness()  # tagged states and reference windows
+        self.next_rejections_report = 0.0
         self.last_stamp_ns: int | None = None
         self.answered = 0
         self.skipped = 0
@@ -223,8 +246,11 @@ class SegmentControllerNode(Node):
         # the hot path: states read from their bytes, commands published as bytes
         self.state_reader = SegmentReader(self.nodes, "state")
         self.pub = self.create_publisher(JointState, wire.command_topic(k, ns), qos_profile("command"))
-        self.create_subscription(JointTrajectory, wire.reference_topic(k, ns), self._on_reference,
-                                 qos_profile("reference"))
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
+                                                     qos_profile("diagnostics"))
+        self.create_subscription(JointTrajectory, wire.reference_topic(k, ns),
+                                 self._guard(self._on_reference),
+                                 qos_profile("reference", wire.ACTING_READER_DEPTH))
         self.state_subscription = None
         self.reference_received = Future()
         key = os.environ.get(command_auth.SEGMENT_KEY_ENV, "")
@@ -233,7 +259,6 @@ class SegmentControllerNode(Node):
         except ValueError:
             raise ParameterError(command_auth.SEGMENT_KEY_ENV, "expected a hex key") from None
         self.command_writer = SegmentCommandWriter(self.nodes, tagged=self.key is not None)
-        self.rejected_states = 0
         self.no_reference_said = False
         self.driver = DriverWatch(self, wire.state_topic(k, ns), ns)
         self.get_logger().info(
@@ -294,13 +319,70 @@ class SegmentControllerNode(Node):
                             f"{self.nodes[0]}..{self.nodes[-1]}")
         return t, _Measurement(t, self.segment_index, spans, strain, rate)
 
+    def _guard(self, callback):
+        """``callback`` that survives any message (arm_interface.intake.guarded)."""
+        return intake.guarded(callback, self._on_callback_error)
+
+    def _on_callback_error(self, exc: BaseException) -> None:
+        self._rejected(intake.MALFORMED, f"rejected a message that could not be read "
+                                         f"({type(exc).__name__}: {exc})")
+
+    def _rejected(self, kind: str, line: str) -> None:
+        """Count one rejected message of ``kind`` and say so (throttled: a flood is one line a
+        second, the counts go to /diagnostics)."""
+        count = self.rejections.add(kind)
+        self.get_logger().warning(f"{line} ({count} {kind} so far)", throttle_duration_sec=1.0)
+
+    @property
+    def rejected_states(self) -> int:
+        """States dropped because their tag does not verify."""
+        return self.rejections.counts[intake.UNTAGGED]
+
+    def publish_rejections(self, now: float, final: bool = False) -> None:
+        """The rejection counts on /diagnostics (signed with the segment key), when they grew
+        and REJECTIONS_PERIOD_S passed since the last report, or at exit (``final``)."""
+        if not self.rejections.unpublished() and not (final and self.rejections.total):
+            return
+        if not final and now < self.next_rejections_report:
+            return
+        self.next_rejections_report = now + REJECTIONS_PERIOD_S
+        self.rejections.published()
+        values = self.rejections.as_values(REJECTION_KINDS)
+        msg = DiagnosticArray()
+        if self.last_stamp_ns is not None:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = wire.split_nanoseconds(
+                self.last_stamp_ns)
+        msg.status = [DiagnosticStatus(
+            level=DiagnosticStatus.WARN, name=f"soft_arm/{NODE_NAME}_{self.segment_index}",
+            message=f"{values['rejected_messages']} messages rejected"
+                    + (" (final)" if final else ""),
+            hardware_id=f"{NODE_NAME}_{self.segment_index}",
+            values=[KeyValue(key=key, value=str(v)) for key, v in values.items()])]
+        if self.key is not None:
+            sign_diagnostics(self.key, msg)
+        self.diagnostics_pub.publish(msg)
+
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
             trajectory = _Trajectory(msg, self.nodes, self.key)
-        except (WireError, ValueError) as exc:
-            self.get_logger().error(f"rejected reference: {exc}")
+        except _Untagged as exc:
+            self._rejected(intake.UNTAGGED, f"rejected reference: {exc}")
             return
-        self.trajectories = (self.trajectories + [trajectory])[-2:]
+        except (WireError, ValueError) as exc:
+            self._rejected(intake.LAYOUT, f"rejected reference: {exc}")
+            return
+        if self.key is not None:
+            start = int(trajectory.t_ns[0])
+            if not self.freshness.is_fresh("reference", start):
+                self._rejected(intake.REPLAYED, (
+                    f"rejected reference window from t = {start / 1e9:.6f} s: it does not start "
+                    f"after the newest held (t = {self.freshness.newest('reference') / 1e9:.6f}"
+                    f" s), a replay"))
+                return
+            self.freshness.accept("reference", start)
+        answered = -1 if self.last_stamp_ns is None else self.last_stamp_ns
+        held = [w for w in self.trajectories if int(w.t_ns[-1]) >= answered]
+        self.trajectories = held[-(MAX_WINDOWS - 1):] + [trajectory]
         if self.estimator is not None:
             self.estimator.widen_reference_range(trajectory.strain)
         if not self.reference_received.done():
@@ -312,7 +394,8 @@ class SegmentControllerNode(Node):
         if self.state_subscription is None:
             self.state_subscription = self.create_subscription(
                 JointState, wire.state_topic(self.segment_index, self.params.namespace),
-                self._on_state_bytes, qos_profile("state"), raw=True)
+                self._guard(self._on_state_bytes),
+                qos_profile("state", wire.ACTING_READER_DEPTH), raw=True)
 
     def _lookup(self, t_ns: int) -> SegmentReference | None:
         for trajectory in reversed(self.trajectories):
@@ -348,7 +431,7 @@ class SegmentControllerNode(Node):
         if self.estimator is None:
             try:
                 fast = self.state_reader.read(data)
-            except CdrError:
+            except Exception:  # noqa: BLE001 - any bytes: the general path names what is wrong
                 fast = None
         if fast is None:
             from rclpy.serialization import deserialize_message
@@ -356,23 +439,38 @@ class SegmentControllerNode(Node):
             try:
                 msg = deserialize_message(data, JointState)
             except Exception as exc:  # noqa: BLE001 - bytes no JointState
-                self.get_logger().error(f"rejected state: not a JointState ({exc})")
+                self._rejected(intake.MALFORMED, f"rejected state: not a JointState ({exc})")
                 return
             self._on_state(msg)
             return
         view, strain = fast
         t_ns = view.stamp_ns
-        if self.key is not None and not self.state_reader.tagged_by(self.key, view):
-            self._untagged_state(t_ns)
-            return
-        if t_ns == self.last_stamp_ns:
+        if self.key is not None:
+            if not self.state_reader.tagged_by(self.key, view):
+                self._untagged_state(t_ns)
+                return
+            if not self._fresh_state(t_ns):
+                return
+        elif t_ns == self.last_stamp_ns:
             return  # a repeat: answered already
         self.driver.arm()
         rate = view.velocity.reshape(-1, 6)  # read-only, on the bytes: the law keeps no rate
         if not all_finite(strain, rate):
-            self.get_logger().error(f"rejected state at t = {t_ns / 1e9:.6f} s: NaN or Inf")
+            self._rejected(intake.NONFINITE, f"rejected state at t = {t_ns / 1e9:.6f} s: NaN or "
+                                             f"Inf")
             return
         self._answer(t_ns, strain, rate, None)
+
+    def _fresh_state(self, t_ns: int) -> bool:
+        """Whether a tagged state stamped ``t_ns`` is newer than every one accepted (then it is
+        accepted); else it is a replay, counted, and the law does not restart on it."""
+        if self.freshness.is_fresh("state", t_ns):
+            self.freshness.accept("state", t_ns)
+            return True
+        self._rejected(intake.REPLAYED, (
+            f"rejected state at t = {t_ns / 1e9:.6f} s: not newer than the newest accepted "
+            f"(t = {self.freshness.newest('state') / 1e9:.6f} s), a replay"))
+        return False
 
     def _late(self, t: float, taken_up: float) -> bool:
         """Whether the answer to the state stamped t (s), taken up at ``taken_up`` (monotonic
@@ -388,19 +486,20 @@ class SegmentControllerNode(Node):
         return late
 
     def _untagged_state(self, t_ns: int) -> None:
-        self.rejected_states += 1
-        self.get_logger().warning(f"dropped a state at t = {t_ns / 1e9:.6f} s not tagged by "
-                                  f"the matched driver ({self.rejected_states} so far)",
-                                  throttle_duration_sec=1.0)
+        self._rejected(intake.UNTAGGED, f"dropped a state at t = {t_ns / 1e9:.6f} s not tagged "
+                                        f"by the matched driver")
 
     def _on_state(self, msg: JointState) -> None:
         t_ns = stamp_ns(msg)
-        if self.key is not None and not command_auth.verify(
-                self.key, t_ns, msg.name, bytes(msg.position) + bytes(msg.velocity),
-                msg.header.frame_id):
-            self._untagged_state(t_ns)
-            return
-        if t_ns == self.last_stamp_ns:
+        if self.key is not None:
+            if not command_auth.verify(self.key, t_ns, msg.name,
+                                       bytes(msg.position) + bytes(msg.velocity),
+                                       msg.header.frame_id):
+                self._untagged_state(t_ns)
+                return
+            if not self._fresh_state(t_ns):
+                return
+        elif t_ns == self.last_stamp_ns:
             return  # a repeat: answered already
         self.driver.arm()
         strain = rate = measurement = None
@@ -412,7 +511,7 @@ class SegmentControllerNode(Node):
                 if nodes != self.nodes:
                     raise WireError(f"state covers nodes {nodes}, this segment owns {self.nodes}")
         except WireError as exc:
-            self.get_logger().error(f"rejected state at t = {t_ns / 1e9:.6f} s: {exc}")
+            self._rejected(intake.LAYOUT, f"rejected state at t = {t_ns / 1e9:.6f} s: {exc}")
             return
         self._answer(t_ns, strain, rate, measurement)
 
@@ -469,8 +568,10 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from arm_interface.ros_params import die_with_parent
+    from arm_interface.ros_time import harden_time_source
 
     die_with_parent()
+    harden_time_source()  # before any node: a /clock must not end this one
     rclpy.init(args=sys.argv if argv is None else argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal()
@@ -484,6 +585,7 @@ def main(argv: list[str] | None = None) -> int:
         gone = Future()
 
         def watch() -> None:
+            node.publish_rejections(time.monotonic())
             if node.driver.check() and not gone.done():
                 print(f"{node.get_name()}: the driver is gone ({node.driver.reason}): exiting",
                       file=sys.stderr, flush=True)
@@ -500,6 +602,8 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
         code = 1
     finally:
+        if node is not None:
+            node.publish_rejections(time.monotonic(), final=True)
         close_node(node, stop, executor, code)
     return code
 

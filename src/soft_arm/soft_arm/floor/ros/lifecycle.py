@@ -41,8 +41,10 @@ def run_node(prog: str, build: Callable, spin: Callable) -> int:
 
     from arm_interface.ros_params import (StopSignal, close_node, die_with_parent,
                                           exit_on_config_error, make_executor)
+    from arm_interface.ros_time import harden_time_source
 
     die_with_parent()
+    harden_time_source()  # before any node: a /clock must not end this one
     try:  # SIGUSR1 prints every thread's stack to the log (the runner asks before it escalates)
         faulthandler.register(signal.SIGUSR1, all_threads=True)
     except (OSError, ValueError, AttributeError, RuntimeError):
