@@ -53,6 +53,9 @@ $(STAMP): requirements.txt requirements-constraints.txt $(PACKAGING)
 	@# compile the numba rod kernel into its on-disk cache once, so that every process of a run
 	@# (the test process and each node) loads the same cached machine code
 	$(PY) -c 'from arm_interface.config import load_arm; from cosserat_sim.simulator import RodSimulator; s = RodSimulator(load_arm("hydrogel")); s.solve_static(); s.step()'
+	@# and the goal planner's kernel (reference_gen.planner_kernel), which the reference node and
+	@# `soft-arm reach` load: without it the first goal of a machine waits for its compilation
+	$(PY) -c 'from arm_interface.config import load_arm; from reference_gen.planner import StrainPlanner; StrainPlanner(load_arm("hydrogel")).solve_pose([0.0, 0.0, 0.04])'
 	touch $@
 
 test: venv

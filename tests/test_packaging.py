@@ -297,7 +297,7 @@ def test_soft_arm_help_lists_every_command_on_one_line():
         assert any(line.split()[:1] == [name] and line.strip().endswith(command.help)
                    for line in lines), f"{name} not listed on one line:\n{result.stdout}"
     assert set(COMMANDS) == {"bench", "run", "reproduce", "robustness", "launch", "report",
-                             "repair-bag", "conformance"}
+                             "repair-bag", "conformance", "reach", "goal"}
 
 
 def test_soft_arm_command_is_installed():

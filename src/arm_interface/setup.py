@@ -41,6 +41,8 @@ if not ARM_PRESETS or not os.path.isfile("config/nodes.yaml"):
 DATA_FILES += [
     (f"share/{PACKAGE}/config/arms", ARM_PRESETS),
     (f"share/{PACKAGE}/config", ["config/nodes.yaml"]),
+    # example trajectory files (reference_gen.trajectory), documented in their own comments
+    (f"share/{PACKAGE}/config/trajectories", sorted(glob("config/trajectories/*"))),
 ]
 
 class InstallData(install_data):

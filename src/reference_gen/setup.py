@@ -61,7 +61,7 @@ setup(
     python_requires=">=3.11",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     data_files=DATA_FILES,
-    install_requires=['numpy'],
+    install_requires=['numpy', 'numba', 'pyyaml'],
     zip_safe=False,
     entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]},
     cmdclass={"install_data": InstallData},

@@ -12,6 +12,10 @@ Topics (``ns`` defaults to ``/arm``; segments k = 1..n_segments from base to tip
 - ``<ns>/segment_<k>/reference``  trajectory_msgs/JointTrajectory over the strain names,
   transient-local, published ahead of time.
 - ``/clock``, ``<ns>/markers``, ``<ns>/backbone``, ``/diagnostics``.
+- Goals (docs/interfaces.md, "Goals"): ``<ns>/goal`` geometry_msgs/PoseStamped (a tip pose in
+  BASE_FRAME, m; orientation all zeros = position only), ``<ns>/goal_path`` nav_msgs/Path (a
+  backbone shape, points in BASE_FRAME, m), ``<ns>/goal_status`` std_msgs/String (one JSON
+  object per status, transient-local depth 10).
 """
 from __future__ import annotations
 
@@ -42,6 +46,16 @@ CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
 BACKBONE_TYPE = "geometry_msgs/msg/PoseArray"
+GOAL_TYPE = "geometry_msgs/msg/PoseStamped"
+GOAL_PATH_TYPE = "nav_msgs/msg/Path"
+GOAL_STATUS_TYPE = "std_msgs/msg/String"
+#: frame_id of every goal: the arm's base frame (the clamped node 0; the plant's and the
+#: planner's world frame). A goal in any other frame is rejected, not transformed.
+BASE_FRAME = "arm_base"
+#: topics under the namespace: goals in, their statuses out (the reference node)
+GOAL_SUFFIX = "/goal"
+GOAL_PATH_SUFFIX = "/goal_path"
+GOAL_STATUS_SUFFIX = "/goal_status"
 
 
 class WireError(ValueError):
@@ -91,6 +105,21 @@ def markers_topic(ns: str = DEFAULT_NAMESPACE) -> str:
 def backbone_topic(ns: str = DEFAULT_NAMESPACE) -> str:
     """``<ns>/backbone`` (geometry_msgs/PoseArray)."""
     return normalize_namespace(ns) + "/backbone"
+
+
+def goal_topic(ns: str = DEFAULT_NAMESPACE) -> str:
+    """``<ns>/goal``: tip-pose goals (geometry_msgs/PoseStamped in BASE_FRAME)."""
+    return normalize_namespace(ns) + GOAL_SUFFIX
+
+
+def goal_path_topic(ns: str = DEFAULT_NAMESPACE) -> str:
+    """``<ns>/goal_path``: backbone shape goals (nav_msgs/Path in BASE_FRAME)."""
+    return normalize_namespace(ns) + GOAL_PATH_SUFFIX
+
+
+def goal_status_topic(ns: str = DEFAULT_NAMESPACE) -> str:
+    """``<ns>/goal_status``: the reference node's goal statuses (std_msgs/String, JSON)."""
+    return normalize_namespace(ns) + GOAL_STATUS_SUFFIX
 
 
 def segment_topics(n_segments: int, ns: str = DEFAULT_NAMESPACE) -> dict[str, str]:
@@ -244,6 +273,17 @@ REFERENCE_QOS = QosSpec("reliable", "transient_local", "keep_last", 1)
 CLOCK_QOS = QosSpec("reliable", "volatile", "keep_last", 10)
 DIAGNOSTICS_QOS = QosSpec("reliable", "volatile", "keep_last", 10)
 VISUALIZATION_QOS = QosSpec("reliable", "volatile", "keep_last", 1)
+#: History depth of the readers that act on what they take (a controller's state and reference,
+#: the simulator's commands): the depth of a reader is its own (it does not enter QoS matching),
+#: and a reader of depth 1 loses the genuine message when any other message on the topic (a
+#: stranger's, a replay) arrives before its callback takes the first.
+ACTING_READER_DEPTH = 100
+#: Goals: reliable, volatile (a goal is acted on when it arrives, never replayed to a late
+#: joiner), depth 10 (a burst of goals is queued, not dropped; each is answered in order).
+GOAL_QOS = QosSpec("reliable", "volatile", "keep_last", 10)
+#: Statuses: transient-local depth 10, so a `soft-arm goal` or `ros2 topic echo` that starts
+#: late still sees the last ten.
+GOAL_STATUS_QOS = QosSpec("reliable", "transient_local", "keep_last", 10)
 
 QOS: dict[str, QosSpec] = {
     "state": STATE_QOS,
@@ -253,11 +293,15 @@ QOS: dict[str, QosSpec] = {
     "diagnostics": DIAGNOSTICS_QOS,
     "markers": VISUALIZATION_QOS,
     "backbone": VISUALIZATION_QOS,
+    "goal": GOAL_QOS,
+    "goal_path": GOAL_QOS,
+    "goal_status": GOAL_STATUS_QOS,
 }
 
 
 def qos_spec(kind: str) -> QosSpec:
-    """QoS of a topic kind: state, command, reference, clock, diagnostics, markers, backbone."""
+    """QoS of a topic kind: state, command, reference, clock, diagnostics, markers, backbone,
+    goal, goal_path, goal_status."""
     try:
         return QOS[kind]
     except KeyError:
@@ -274,6 +318,10 @@ def topic_kind(topic: str, ns: str = DEFAULT_NAMESPACE) -> str | None:
         return "markers"
     if topic == backbone_topic(ns):
         return "backbone"
+    for kind, name in (("goal", goal_topic(ns)), ("goal_path", goal_path_topic(ns)),
+                       ("goal_status", goal_status_topic(ns))):
+        if topic == name:
+            return kind
     seg = parse_segment_topic(topic)
     if seg is not None and seg[0] == normalize_namespace(ns):
         return seg[2]

@@ -351,6 +351,12 @@ class Scenario:
     def replace(self, **changes) -> "Scenario":
         return dataclasses.replace(self, **changes)
 
+    def description(self) -> dict:
+        """JSON-able: reference_gen.sources.build_source rebuilds this scenario from it."""
+        return {"kind": self.name, "duration": self.duration,
+                "amplitude_scale": self.amplitude_scale, "frequency": self.frequency,
+                "ramp_time": self.ramp_time}
+
 
 def arm_reference(scenario: Scenario, t: float) -> SegmentReference:
     """Whole-arm reference (N+1 rows, nodes 0..N) at time t (s); its area_scale feeds

@@ -94,7 +94,7 @@ def _resolved(context) -> dict:
              for name in ("scenario", "arm", "duration")}
     p = RunParameters(arm=value["arm"], scenario=value["scenario"])
     duration = float(value["duration"])
-    scenario = run_scenario(p)
+    scenario = run_scenario(p, duration)
     return {"duration": duration if duration > 0.0 else float(scenario.duration),
             "tip_radius": scenario_tip_radius(p), "dt": float(scenario.arm.dt)}
 
@@ -134,7 +134,9 @@ def _nodes(context):
                      namespace=NAMESPACE, output="screen", additional_env=keys.get("reference"),
                      parameters=[params, {**shared, "scenario": scenario,
                                           "duration": resolved["duration"], "horizon_s": 0.0,
-                                          "use_sim_time": False}])  # the whole run at start-up
+                                          # the whole run at start-up; a goal run renews its
+                                          # windows by the driver's state stamps, not /clock
+                                          "use_sim_time": False}])
     # real time: an answer is due one sample period after its state (segment_controller.deadline)
     deadline = ({"answer_deadline_s": resolved["dt"]}
                 if LaunchConfiguration("mode").perform(context) == "realtime" else {})

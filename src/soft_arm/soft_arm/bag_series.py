@@ -82,6 +82,8 @@ class BagSeries:
     sparse_states: int = 0
     states_without_rates: int = 0  #: well-formed states (gaps excluded) with an empty velocity
     states_with_rates: int = 0  #: ... with a strain rate for every channel
+    #: the reference node's ``<ns>/goal_status`` JSON objects, in the order recorded
+    goal_statuses: list[dict] = field(default_factory=list)
 
     @property
     def full_sensing(self) -> bool:
@@ -141,7 +143,7 @@ def _decode(bag: Path, ns: str, skips: Skips):
     from arm_interface.ros_wire import unpack_command, unpack_measurement, unpack_reference
 
     raw = {"states": [], "commands": [], "references": [], "backbone": {}, "diagnostics": [],
-           "description": None, "scenario": None, "segments": set()}
+           "description": None, "scenario": None, "segments": set(), "goal_statuses": []}
     it = messages(Path(bag), skips)
     while True:
         try:
@@ -186,6 +188,12 @@ def _decode(bag: Path, ns: str, skips: Skips):
                     raise ValueError("not a JSON object")
                 d.pop("auth", None)  # the run's signature (arm_interface.command_auth)
                 raw["scenario" if topic.endswith("/scenario") else "description"] = d
+            elif topic == wire.goal_status_topic(ns):
+                d = json.loads(msg.data)
+                if not isinstance(d, dict):
+                    raise ValueError("not a JSON object")
+                d.pop("auth", None)
+                raw["goal_statuses"].append(d)
         except (ValueError, TypeError, KeyError, AttributeError) as exc:  # WireError: ValueError
             kind = parsed[2] if parsed is not None else topic.rsplit("/", 1)[-1]
             skips.add(kind, f"{topic}: {exc}")
@@ -279,7 +287,7 @@ def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries
         gap_stamps={k: {t for t, v in per_segment.items() if not v[0]}
                     for k, per_segment in states.items()},
         sparse_states=int(sparse), states_without_rates=len(sensed) - int(with_rates),
-        states_with_rates=int(with_rates))
+        states_with_rates=int(with_rates), goal_statuses=raw["goal_statuses"])
 
 
 def _reference(references, time: np.ndarray, n_nodes: int, skips: Skips) -> np.ndarray:

@@ -27,6 +27,7 @@ from cosserat_sim.actuators import ActuatorModel, ActuatorSettings
 from cosserat_sim.sensors import SegmentMeasurement, SensorModel, SensorSettings
 from cosserat_sim.simulator import RodSimulator
 from reference_gen.scenarios import DEFAULT_RAMP_TIME, SCENARIOS, SegmentReference, get_scenario
+from reference_gen.sources import KINDS as SOURCE_KINDS
 from segment_controller.estimation import EstimatorSettings, SegmentEstimator
 from segment_controller.law import (DEFAULT_GAINS, GAIN_PRESETS, LAW_BACKENDS, ControlGains,
                                     LawOptions, SegmentController)
@@ -74,8 +75,9 @@ class RunSettings:
     plant_density_scale: float = 1.0
 
     def validate(self) -> None:
-        if self.scenario not in SCENARIOS:
-            raise ValueError(f"unknown scenario {self.scenario!r}; expected one of {SCENARIOS}")
+        if self.scenario not in SOURCE_KINDS:
+            raise ValueError(f"unknown scenario {self.scenario!r}; expected one of "
+                             f"{SOURCE_KINDS}")
         if self.timing not in TIMINGS:
             raise ValueError(f"unknown timing {self.timing!r}; expected one of {TIMINGS}")
         if self.law_backend not in LAW_BACKENDS:
@@ -188,22 +190,43 @@ def settings_dict(settings: RunSettings, arm: ArmDescription) -> dict:
     return d
 
 
-class ClosedLoop:
-    """The in-process closed loop, one step at a time (also the reference for the distributed run)."""
+def nominal_arm(settings: RunSettings) -> ArmDescription:
+    """The controllers' arm of a run (preset or YAML, with its N, dt and actuation model): the
+    arm a reference source for ClosedLoop is built on."""
+    base = load_arm(settings.arm, actuation_model=settings.actuation)
+    if settings.n_nodes is not None:
+        base = base.replace(n_nodes=settings.n_nodes)
+    if settings.dt is not None:
+        base = base.replace(dt=settings.dt)
+    return base
 
-    def __init__(self, settings: RunSettings):
+
+class ClosedLoop:
+    """The in-process closed loop, one step at a time (also the reference for the distributed run).
+
+    reference: a reference_gen.sources.ReferenceSource built on nominal_arm(settings) (a
+    trajectory, goals); None: the paper scenario ``settings.scenario``.
+    """
+
+    def __init__(self, settings: RunSettings, reference=None):
         settings.validate()
         overrides = {"actuation_model": settings.actuation}
-        base = load_arm(settings.arm, **overrides)
-        if settings.n_nodes is not None:
-            base = base.replace(n_nodes=settings.n_nodes)
-        if settings.dt is not None:
-            base = base.replace(dt=settings.dt)
-        kwargs = {"ramp_time": settings.resolved_ramp_time}
-        if settings.amplitude_scale is not None:
-            kwargs["amplitude_scale"] = settings.amplitude_scale
-        #: what the controllers track (ramped in) and what the run is scored against (the paper's)
-        self.scenario = get_scenario(settings.scenario, base, **kwargs)
+        base = nominal_arm(settings)
+        if reference is not None:
+            if (reference.arm.n_nodes, reference.arm.dt) != (base.n_nodes, base.dt):
+                raise ValueError(f"the reference is on N = {reference.arm.n_nodes}, dt = "
+                                 f"{reference.arm.dt} s; the run on N = {base.n_nodes}, dt = "
+                                 f"{base.dt} s")
+            #: what the controllers track and what the run is scored against
+            self.scenario = reference
+        elif settings.scenario not in SCENARIOS:
+            raise ValueError(f"a {settings.scenario!r} run needs its reference source")
+        else:
+            kwargs = {"ramp_time": settings.resolved_ramp_time}
+            if settings.amplitude_scale is not None:
+                kwargs["amplitude_scale"] = settings.amplitude_scale
+            # what the controllers track (ramped in) and what the run is scored against
+            self.scenario = get_scenario(settings.scenario, base, **kwargs)
         self.scored_scenario = self.scenario.without_ramp()
         self.arm: ArmDescription = self.scenario.arm
         self.settings = settings
@@ -267,7 +290,8 @@ class ClosedLoop:
         (shear: uniform), with the same discretization, and E, tau, rho scaled."""
         base = load_arm(settings.plant_arm or settings.arm, **overrides)
         base = base.replace(n_nodes=self.arm.n_nodes, dt=self.arm.dt)
-        shaped = get_scenario(settings.scenario, base).arm
+        shaped = get_scenario(settings.scenario, base).arm if settings.scenario in SCENARIOS \
+            else base
         material = dataclasses.replace(
             shaped.material, youngs_modulus=shaped.material.youngs_modulus
             * settings.plant_youngs_scale, density=shaped.material.density
@@ -407,9 +431,9 @@ def _ideal_measurement(t: float, segment: int, nodes, strain, rate) -> SegmentMe
     return SegmentMeasurement(t, segment, tuple((j, j) for j in rows), strain[rows], rate[rows])
 
 
-def run(settings: RunSettings, progress: bool = False) -> RunResult:
-    """Run one closed-loop experiment in-process."""
-    loop = ClosedLoop(settings)
+def run(settings: RunSettings, progress: bool = False, reference=None) -> RunResult:
+    """Run one closed-loop experiment in-process (reference: as ClosedLoop's)."""
+    loop = ClosedLoop(settings, reference)
     n, T = loop.arm.n_nodes, loop.n_steps + 1
     time = np.arange(T) * loop.arm.dt
     strain = np.zeros((T, n + 1, 6))

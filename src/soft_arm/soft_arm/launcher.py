@@ -14,14 +14,24 @@ The plant is given the arm parameters and the step count only (arm_interface.ros
 controllers the arm parameters and their gains, the reference node the scenario; the launcher
 resolves what the scenario implies for the arm (the shear scenario's uniform arm: ``tip_radius``)
 and the duration, and passes them to every node. Each run draws a key
-(arm_interface.command_auth): the simulator gets the run key, controller k its own segment key,
-through the environment, so a process outside the run cannot steer a segment.
+(arm_interface.command_auth): the simulator or the ``--driver`` gets the run key, controller k
+its own segment key, through the environment, so a process outside the run cannot steer a
+segment. A driver whose states do not carry the run key's tags stops the run with one line
+(soft_arm.driver_auth); ``--insecure`` runs without keys, and metrics.json says
+``"authenticated": false``.
+
+`soft-arm launch goal` holds the rest pose and takes goals while it runs (`soft-arm goal`,
+reference_gen.goal_server; ``--goals FILE`` adds a schedule before step 0), for ``--duration``
+(default reference_gen.ros.GOAL_DEFAULT_DURATION_S) or until Ctrl-C (then, as for any
+interrupted run, ``soft-arm report BAG --allow-incomplete``); `soft-arm launch trajectory
+--trajectory FILE` plays a keyframes file.
 
 Exit status: 0 when the simulator finished, every node exited cleanly and the bag holds every
 sample (n_steps + 1 states per segment, and as many backbones), or on Ctrl-C (a clean stop, the
 bag closed, no report); 1 when the simulator failed; 2 for a bad setting; 3 when the report
 failed or no bag was written; 4 when the bag is incomplete or another node failed (its log is
-named); 5 when a required node exited during start-up.
+named); 5 when a required node exited during start-up; 6 when the driver's states are not tagged
+with the run key.
 
 Output directory layout (``--out DIR``): ``DIR/bag`` (rosbag2 MCAP), ``DIR/metrics.json`` and
 figures (the report), ``DIR/logs/<node>.log`` (each process's stdout and stderr).
@@ -43,7 +53,9 @@ from pathlib import Path
 from typing import Sequence
 
 MODES = ("lockstep", "realtime")
-SCENARIOS = ("bending", "torsion", "shear", "extension")
+#: the paper's scenarios, then the reference sources: "goal" holds the rest pose and takes goals
+#: on <ns>/goal and <ns>/goal_path (`soft-arm goal`), "trajectory" plays --trajectory FILE
+SCENARIOS = ("bending", "torsion", "shear", "extension", "goal", "trajectory")
 PACKAGES = ("arm_interface", "cosserat_sim", "segment_controller", "reference_gen", "soft_arm")
 _PROGRESS = re.compile(r"^progress (\d+)/(\d+) ([0-9.eE+-]+) steps/s")
 
@@ -87,7 +99,13 @@ class LaunchSettings:
     kill_segment: int = 0  #: fault drill: SIGKILL this segment's controller (0: none) ...
     kill_at_s: float = 0.0  #: ... once the simulator reports sim time >= this (s)
     ramp_time: float | None = None  #: s of the reference's ramp-in; None: the default (rest start)
-    authenticate: bool = True  #: run key for the simulator and the controllers (own driver only)
+    #: a run key for the driver (simulator or --driver), the controllers, reference and recorder;
+    #: False (--insecure): nothing is tagged or checked
+    authenticate: bool = True
+    trajectory_file: str = ""  #: the keyframes of scenario "trajectory"
+    goals_file: str = ""  #: scenario "goal": goals added at their t_start (JSON list)
+    #: extra parameters of the reference node (goal_duration_s, goal_tolerance_m, ...)
+    reference_params: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -112,6 +130,8 @@ class LaunchResult:
     steps_per_s: float | None
     wall_time_s: float
     logs: Path
+    authenticated: bool = True  #: whether the run had a run key (tags on)
+    error: str | None = None  #: the one line that ended the run early, if any
 
 
 def child_pythonpath() -> str:
@@ -175,8 +195,11 @@ def node_commands(s: LaunchSettings, n_segments: int, bag_dir: Path | None,
                           **({} if s.ramp_time is None else {"ramp_time": float(s.ramp_time)}),
                           "duration": float(resolved["duration"]),
                           "horizon_s": float(s.reference_horizon_s),
-                          # sim time only to renew windows: /clock wakes a node every step
-                          "use_sim_time": s.reference_horizon_s > 0.0})))
+                          **({"trajectory_file": s.trajectory_file} if s.trajectory_file else {}),
+                          **({"goals_file": s.goals_file} if s.goals_file else {}),
+                          # it takes sim time from the driver's tagged states, not /clock
+                          "use_sim_time": False,
+                          **s.reference_params})))
     # real time: an answer is due one sample period after its state; the controllers freeze
     # their integral on a sample they estimate to answer late (segment_controller.deadline)
     deadline = ({"answer_deadline_s": float(resolved["arm"].dt)} if s.mode == "realtime" else {})
@@ -210,8 +233,9 @@ def resolve_settings(s: LaunchSettings) -> dict:
     p = RunParameters(arm=s.arm, scenario=s.scenario, actuation=s.actuation,
                       n_nodes=int(s.n_nodes), dt=float(s.dt),
                       amplitude_scale=float(s.amplitude_scale), namespace=s.namespace,
+                      trajectory_file=s.trajectory_file,
                       **({} if s.ramp_time is None else {"ramp_time": float(s.ramp_time)}))
-    scenario = run_scenario(p)
+    scenario = run_scenario(p, float(s.duration))
     return {"duration": float(s.duration) if s.duration > 0.0 else float(scenario.duration),
             "tip_radius": scenario_tip_radius(p), "arm": scenario.arm}
 
@@ -242,6 +266,7 @@ class Launch:
     def __init__(self, settings: LaunchSettings):
         self.s = settings
         self.children: list[Child] = []
+        self.priority_refused = False  #: said once: a real-time run could not be raised
         self.progress = (0, 0, None)  # done, total, steps/s
         #: time.monotonic() when the last step's progress line arrived (None before): the end
         #: of the stepping, which the processes' exit follows by a second or more
@@ -282,6 +307,16 @@ class Launch:
                                         start_new_session=True)
         child = Child(name, argv, proc, log)
         self.children.append(child)
+        if self.s.mode == "realtime" and (name in ("simulator", "recorder")
+                                          or name.startswith("segment_controller_")):
+            from .realtime_priority import REALTIME_NICE, raise_priority
+
+            refused = raise_priority(proc.pid)
+            if refused is not None and not self.priority_refused:
+                self.priority_refused = True
+                self._say(f"real time at the normal CPU priority ({refused}): deadlines may be "
+                          f"missed beside busy processes (nice {REALTIME_NICE} needs "
+                          f"CAP_SYS_NICE)")
         return child
 
     def _pump(self, proc: subprocess.Popen, log: Path) -> None:
@@ -413,7 +448,13 @@ class Launch:
         env = self._env()
         from arm_interface import command_auth
 
-        run_key = command_auth.new_run_key() if s.authenticate and s.driver is None else None
+        run_key = command_auth.new_run_key() if s.authenticate else None
+        if run_key is None:
+            from .driver_auth import INSECURE_WARNING
+
+            print(f"[soft-arm launch] {INSECURE_WARNING}", file=sys.stderr, flush=True)
+        watch = None  #: an external driver's states under the run key (soft_arm.driver_auth)
+        untagged: str | None = None
         t0 = time.monotonic()
         sim = None
         code = None
@@ -430,6 +471,12 @@ class Launch:
         try:
             self._say(f"{s.scenario} on {s.arm} ({s.mode}), ROS_DOMAIN_ID="
                       f"{env.get('ROS_DOMAIN_ID', '0')}, logs in {logs}")
+            if run_key is not None and s.driver is not None:
+                from .driver_auth import StateTagWatch
+
+                # before the driver starts, so that its first states are read too
+                watch = StateTagWatch(run_key, arm.n_segments, s.namespace,
+                                      int(env.get("ROS_DOMAIN_ID", "0") or 0))
             for name, argv in node_commands(s, arm.n_segments, bag, resolved):
                 child = self._start(name, argv, self._child_env(name, env, run_key), logs)
                 if name == "simulator":
@@ -437,6 +484,10 @@ class Launch:
             while not self.interrupted:
                 code = sim.proc.poll()
                 if code is not None:
+                    break
+                untagged = watch.verdict() if watch is not None else None
+                if untagged is not None:  # said in full once, as the run's last line (main)
+                    self._say("the driver's states do not verify under the run key: stopping")
                     break
                 self._maybe_kill()
                 for c in self.children:
@@ -468,6 +519,8 @@ class Launch:
                 [c for c in self.children if c.name not in ("simulator", "recorder")] + \
                 [c for c in self.children if c.name == "recorder"]
             self.stop([c for c in order if c is not None])
+            if watch is not None:
+                watch.close()
             lock.release()
             signal.signal(signal.SIGINT, previous)
             signal.signal(signal.SIGTERM, previous_term)
@@ -489,6 +542,11 @@ class Launch:
         never_started = startup_failed or (sim_code == 2 and done == 0)
         if self.interrupted:
             exit_code = 0
+        elif untagged is not None:
+            from .driver_auth import EXIT_UNTAGGED
+
+            exit_code = EXIT_UNTAGGED
+            never_started = True
         elif startup_failed:
             exit_code = 5
         elif sim_code:
@@ -498,7 +556,8 @@ class Launch:
         metrics = None
         report_dir = None
         if never_started:
-            self._say("the run never started: no report")
+            self._say("no report: the controllers acted on none of the driver's states"
+                      if untagged is not None else "the run never started: no report")
         elif bag is not None and (bag / "metadata.yaml").exists():
             lacking = self._check_complete(bag, arm.n_segments, n_steps, sim_code)
             if lacking and not self.interrupted and sim_code == 0:
@@ -514,6 +573,9 @@ class Launch:
                     # a run that stopped with an error is scored up to where it stopped
                     metrics = write_report(bag, out, s.namespace, figures=s.figures,
                                            allow_incomplete=sim_code not in (0, None))
+                    from .driver_auth import record_authentication
+
+                    metrics = record_authentication(out / "metrics.json", run_key is not None)
                     report_dir = out
                     self._say("NRMSE %: " + ", ".join(
                         f"{c} {v:.2f}" for c, v in metrics.get("nrmse_percent", {}).items()))
@@ -524,7 +586,7 @@ class Launch:
             self._say(f"no bag was written at {bag} (recorder log: {logs / 'recorder.log'})")
             exit_code = exit_code or 3
         return LaunchResult(exit_code, sim_code, bag, report_dir, metrics, done, total, rate, wall,
-                            logs)
+                            logs, authenticated=run_key is not None, error=untagged)
 
     def _check_complete(self, bag: Path, n_segments: int, n_steps: int,
                         sim_code: int | None) -> list[str]:
@@ -627,7 +689,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of every process (default: the environment's)")
     p.add_argument("--driver", default=None,
-                   help="command line of a driver to run instead of the simulator")
+                   help="command line of a driver to run instead of the simulator; it gets the "
+                        "run key in SOFT_ARM_RUN_KEY and must tag its states "
+                        "(docs/hardware_driver.md section 12)")
+    p.add_argument("--insecure", action="store_true",
+                   help="no run key: nothing is tagged or checked (a driver that does not tag); "
+                        "metrics.json records \"authenticated\": false")
     p.add_argument("--namespace", default="/arm")
     p.add_argument("--command-timeout", type=float, default=2.0,
                    help="lockstep: wall seconds to wait for a segment's command")
@@ -644,6 +711,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller-param", action="append", default=[], metavar="NAME:=VALUE",
                    help="extra parameter of every segment controller, e.g. estimator:=true; "
                         "repeatable")
+    p.add_argument("--trajectory", default="", metavar="FILE",
+                   help="scenario trajectory: the keyframes file (config/trajectory_example.yaml)")
+    p.add_argument("--goals", default="", metavar="FILE",
+                   help="scenario goal: a JSON list of goals added at their t_start (s); live "
+                        "goals: `soft-arm goal X Y Z` (default duration of a goal run: "
+                        "reference_gen.ros.GOAL_DEFAULT_DURATION_S)")
+    p.add_argument("--reference-param", action="append", default=[], metavar="NAME:=VALUE",
+                   help="extra reference node parameter, e.g. goal_duration_s:=2; repeatable")
     p.add_argument("--kill-segment", type=int, default=0, metavar="K",
                    help="fault drill: SIGKILL segment K's controller at --kill-at (not restarted)")
     p.add_argument("--kill-at", type=float, default=0.0, metavar="T",
@@ -672,7 +747,9 @@ def settings_from_args(args: argparse.Namespace) -> LaunchSettings:
         simulator_params=_sim_params(args.sim_param),
         controller_params=_sim_params(args.controller_param, "--controller-param"),
         kill_segment=args.kill_segment,
-        kill_at_s=args.kill_at)
+        kill_at_s=args.kill_at, authenticate=not args.insecure,
+        trajectory_file=args.trajectory, goals_file=args.goals,
+        reference_params=_sim_params(args.reference_param, "--reference-param"))
 
 
 def _sim_params(items: list[str], flag: str = "--sim-param") -> dict:
@@ -694,13 +771,13 @@ def _sim_params(items: list[str], flag: str = "--sim-param") -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .domain_lock import DomainBusy
+    from .domain_lock import LockRefused
 
     args = build_parser().parse_args(argv)
     settings = settings_from_args(args)
     try:
         result = Launch(settings).run()
-    except (ValueError, FileExistsError, DomainBusy) as exc:
+    except (ValueError, FileExistsError, LockRefused) as exc:
         from arm_interface.ros_params import EXIT_CONFIG, one_line
 
         print(f"soft-arm launch: error: {one_line(exc)}", file=sys.stderr)
@@ -712,6 +789,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[soft-arm launch] bag: {result.bag}")
     if result.report_dir is not None:
         print(f"[soft-arm launch] report: {result.report_dir / 'metrics.json'}")
+    print("[soft-arm launch] authenticated: " + (
+        "yes (run key: states, commands and references tagged)" if result.authenticated else
+        "NO (--insecure): any process on the ROS domain could steer a segment"))
+    if result.error is not None:
+        print(f"soft-arm launch: error: {result.error}", file=sys.stderr)
     return result.exit_code
 
 

@@ -13,13 +13,24 @@ from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS
 
 from .experiment import INITIAL_CONDITIONS, TIMINGS, RunSettings, run
 
+#: reference sources besides the paper scenarios (soft_arm.goal_run)
+SOURCES = ("goal", "trajectory")
+
 
 def _run_parser():
     import argparse
 
     p = argparse.ArgumentParser(prog="soft-arm run", description="Run one closed-loop scenario "
                                 "in-process and write metrics.json, timeseries.npz and figures.")
-    p.add_argument("scenario", choices=SCENARIOS)
+    p.add_argument("scenario", choices=(*SCENARIOS, *SOURCES),
+                   help="a paper scenario, goal (--goal) or trajectory (--reference FILE)")
+    p.add_argument("--goal", default=None, metavar="X,Y,Z[,QX,QY,QZ,QW]",
+                   help="goal: the tip position (m) and optionally orientation (quaternion x, y, "
+                        "z, w) in the base frame; --goal=-0.01,... when X is negative")
+    p.add_argument("--goal-duration", type=float, default=None,
+                   help="goal: s of the move (default: from the arm's limits, docs/planner.md)")
+    p.add_argument("--reference", type=Path, default=None,
+                   help="trajectory: the keyframe file (YAML or CSV, config/trajectories/)")
     p.add_argument("--arm", default="hydrogel", help="preset name or arm YAML (default hydrogel)")
     p.add_argument("--actuation", default="active_stress",
                    choices=("active_stress", "distributed_load"))
@@ -107,6 +118,10 @@ def run_main(argv: list[str] | None = None) -> int:
             overrides.update({k: getattr(args, flag) for k in keys})
     # the nodes' checks (one line naming the key, exit 2) before anything runs
     gains = exit_on_config_error("soft-arm run", lambda: check_gains(args.gains, overrides))
+    if args.scenario in SOURCES or args.goal is not None or args.reference is not None:
+        from .goal_run import source_main
+
+        return source_main(args, gains)
     scenario = exit_on_config_error("soft-arm run", lambda: run_scenario(RunParameters(
         arm=args.arm, scenario=args.scenario, actuation=args.actuation,
         n_nodes=args.n_nodes or 0, dt=args.dt or 0.0,

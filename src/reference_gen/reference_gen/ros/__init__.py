@@ -35,11 +35,20 @@ from arm_interface.ros_params import (  # noqa: F401 - re-exported (see the modu
 #: 0 / "" mean "the preset's" / "the scenario's".
 RUN_PARAMETERS: dict[str, object] = {
     **ARM_PARAMETERS,
-    "scenario": "bending",  #: one of reference_gen.scenarios.SCENARIOS
+    #: one of reference_gen.scenarios.SCENARIOS, or a source of SOURCES
+    "scenario": "bending",
     "amplitude_scale": 0.0,  #: 0 = the scenario's default
     #: s of the ramp-in from the undeformed strain (the plant starts at rest); 0 = none
     "ramp_time": DEFAULT_RAMP_TIME,
+    #: the keyframes file of scenario "trajectory" (reference_gen.trajectory)
+    "trajectory_file": "",
 }
+
+#: references that are none of the paper's scenarios: "goal" holds the rest pose and takes
+#: goals while the run goes on (reference_gen.goal_server); "trajectory" plays a keyframes file
+SOURCES = ("goal", "trajectory")
+#: s of a goal run when no duration is given (a run that waits for goals has no end of its own)
+GOAL_DEFAULT_DURATION_S = 300.0
 
 
 @dataclass(frozen=True)
@@ -55,6 +64,7 @@ class RunParameters:
     namespace: str = "/arm"
     tip_radius: float = 0.0
     ramp_time: float = DEFAULT_RAMP_TIME
+    trajectory_file: str = ""
 
 
 def check_run_parameters(p: RunParameters) -> None:
@@ -63,9 +73,12 @@ def check_run_parameters(p: RunParameters) -> None:
     from arm_interface.ros_params import check_arm_parameters
     from reference_gen.scenarios import SCENARIOS
 
-    if p.scenario not in SCENARIOS:
+    if p.scenario not in SCENARIOS + SOURCES:
         raise ParameterError("scenario", f"unknown scenario {p.scenario!r}; expected one of "
-                                         f"{', '.join(SCENARIOS)}")
+                                         f"{', '.join(SCENARIOS + SOURCES)}")
+    if (p.scenario == "trajectory") != bool(p.trajectory_file):
+        raise ParameterError("trajectory_file", "scenario 'trajectory' needs a trajectory_file "
+                                                "(and only it takes one)")
     check_arm_parameters(p)
     if p.amplitude_scale < 0.0 or p.amplitude_scale != p.amplitude_scale:
         raise ParameterError("amplitude_scale", f"expected a number > 0 (0 = the scenario's "
@@ -80,15 +93,28 @@ def run_arm(p):
     return arm_from_parameters(p)
 
 
-def run_scenario(p: RunParameters):
-    """The Scenario (reference_gen.scenarios.Scenario) of a run; ``.arm`` is the arm the plant
-    and the controllers must be given (its tip radius: ``scenario_arm_parameters``). Raises
-    ConfigError (a ValueError, one line naming the parameter or the preset key)."""
+def run_scenario(p: RunParameters, duration: float = 0.0):
+    """The Scenario (reference_gen.scenarios.Scenario) of a run, or for SOURCES its
+    ReferenceSource (a goal run's empty GoalReference of ``duration`` s, 0 = the default);
+    ``.arm`` is the arm the plant and the controllers must be given (its tip radius:
+    ``scenario_arm_parameters``). Raises ConfigError (a ValueError, one line naming the
+    parameter or the preset key)."""
     from arm_interface.config import ParameterError
     from reference_gen.scenarios import get_scenario
 
     check_run_parameters(p)
     base = run_arm(p)
+    if p.scenario == "goal":
+        from reference_gen.goal_server import new_goal_reference
+
+        return new_goal_reference(base, duration if duration > 0.0 else GOAL_DEFAULT_DURATION_S)
+    if p.scenario == "trajectory":
+        from reference_gen.trajectory import load_trajectory
+
+        try:
+            return load_trajectory(p.trajectory_file, base)
+        except (OSError, ValueError) as exc:
+            raise ParameterError("trajectory_file", str(exc)) from None
     kwargs = {"amplitude_scale": float(p.amplitude_scale)} if p.amplitude_scale > 0.0 else {}
     kwargs["ramp_time"] = float(p.ramp_time)
     try:

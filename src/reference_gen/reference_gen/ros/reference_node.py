@@ -3,9 +3,11 @@
 Each ``<ns>/segment_<k>/reference`` (trajectory_msgs/JointTrajectory, transient-local, depth 1)
 carries the segment's reference at the sample times t_i = i dt of the whole run (i = 0 .. n + 1,
 so the controller's feedforward at t_{i+1} exists for the last state too), published once at
-start-up. The node is therefore never on the per-step path (it then turns ``use_sim_time`` off:
-it reads no clock). With ``horizon_s`` > 0 it publishes a window [t_w, t_w + horizon] instead and
-renews it (a window starting half a horizon later) when sim time passes the window's middle;
+start-up. The node is therefore never on the per-step path, and reads no clock. With
+``horizon_s`` > 0 it publishes a window [t_w, t_w + horizon] instead and renews it (a window
+starting half a horizon later) when sim time passes the window's middle, sim time being the stamp
+of the driver's newest state on segment 1 (tagged, with a run key: arm_interface.state_clock;
+never /clock, which carries no tag);
 controllers keep the previous window until the new one arrives.
 
 It also publishes, once and transient-local (depth 1, reliable), ``<ns>/scenario``
@@ -14,6 +16,22 @@ the plant knows no scenario: ``{"scenario", "amplitude_scale" (resolved), "ramp_
 published reference's ramp-in; scored against the paper's, without it), "duration" (s),
 "dt" (s), "n_steps", "arm", "arm_name", "actuation", "n_nodes", "tip_radius" (m, resolved),
 "namespace"}``.
+
+For a reference source (``scenario:=goal`` or ``scenario:=trajectory`` with
+``trajectory_file:=PATH``) the JSON also has ``"source"``: the source's description(), from which
+reference_gen.sources.build_source rebuilds it; a goal run republishes it after every accepted
+goal, so the newest one in a bag is the whole run's reference.
+
+Goals (``scenario:=goal``; reference_gen.goal_server, reference_gen.ros.goal_topics): the node
+holds the rest pose and takes goals on ``<ns>/goal`` and ``<ns>/goal_path`` while the run goes
+on, answering on ``<ns>/goal_status``. The whole run is not known ahead, so a goal run publishes
+windows (``horizon_s``, default GOAL_HORIZON_S); an accepted goal starts at the first sample after
+the newest sim time seen (and after the newest window's start, which a tagged controller
+requires) and is published at once as a new window from there; windows are renewed from the
+next sample once less than GOAL_LEAD_FRACTION of a horizon lies ahead. ``goals_file:=PATH`` adds a
+JSON list of goals at their ``t_start`` (s) before the run starts (a replay: soft-arm reach
+--distributed). ``goal_duration_s`` (s, 0 = the arm's limits decide), ``goal_tolerance_m``
+(m, 0 = 1 % of L), ``goal_tolerance_deg``, ``goal_settle_s`` (s): reference_gen.goal_server.
 
 Parameters: the shared run parameters (reference_gen.ros.RUN_PARAMETERS) plus
 ``duration`` (s, 0 = the scenario's) and ``horizon_s`` (s, 0 = the whole run). Exits (0) on
@@ -48,10 +66,16 @@ from arm_interface.ros_params import (
     make_executor,
     spin_until,
 )
-from reference_gen.ros import declare_run_parameters, run_scenario
+from reference_gen.ros import SOURCES, declare_run_parameters, run_scenario
 
 #: topic (under the namespace) of the scenario description
 SCENARIO_SUFFIX = "/scenario"
+#: s of reference per window in a goal run when horizon_s is 0
+GOAL_HORIZON_S = 20.0
+#: a goal run renews its window once less than this (s, 3/4 of the horizon) lies ahead of sim
+#: time: a lockstep run does not wait for this node, and a window renewed only at half a
+#: horizon arrived after a loaded controller needed it
+GOAL_LEAD_FRACTION = 0.75
 
 
 class ReferenceNode(Node):
@@ -64,10 +88,21 @@ class ReferenceNode(Node):
             if not value >= 0.0:
                 raise ParameterError(name, f"expected a number >= 0 (s; 0 = the default), "
                                            f"got {value}")
-        self.scenario = run_scenario(self.params)
+        goal_params = {name: declare_typed(self, name, default, what) for name, default, what in (
+            ("goals_file", "", "a path"), ("goal_duration_s", 0.0, "a number >= 0 (s)"),
+            ("goal_tolerance_m", 0.0, "a number >= 0 (m)"),
+            ("goal_tolerance_deg", 2.0, "a number > 0 (deg)"),
+            ("goal_settle_s", 2.0, "a number >= 0 (s)"))}
+        self.scenario = run_scenario(self.params, duration)
         self.arm = self.scenario.arm
         self.dt = self.arm.dt
         duration = duration if duration > 0.0 else self.scenario.duration
+        self.goals = None
+        if self.params.scenario == "goal":
+            if self.horizon_s <= 0.0:
+                self.horizon_s = GOAL_HORIZON_S
+        elif goal_params["goals_file"]:
+            raise ParameterError("goals_file", "only scenario 'goal' takes goals")
         #: last sample index needed: n steps, plus t_{n+1} for the answer to the final state
         self.last_index = int(round(duration / self.dt)) + 1
         qos = qos_profile("reference")
@@ -88,33 +123,82 @@ class ReferenceNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.scenario_pub = self.create_publisher(
             String, wire.normalize_namespace(self.params.namespace) + SCENARIO_SUFFIX, latched)
-        topic = self.scenario_pub.topic_name
-        self.scenario_pub.publish(String(data=json.dumps(self.description())
-                                         if self.document_key is None else
-                                         command_auth.sign_json(self.document_key, topic,
-                                                                self.description())))
+        if self.params.scenario == "goal":
+            from reference_gen.ros.goal_topics import GoalSession
+
+            self.goals = GoalSession(self, goal_params)
+        self._publish_scenario()
         self.driver = DriverWatch(self, wire.state_topic(1, self.params.namespace),
                                   self.params.namespace)
         self.window_start = 0
         self._publish_window(0)
-        if self.horizon_s > 0.0 and self._window_end(0) < self.last_index:
-            self.create_timer(0.05, self._renew)  # sim-time timer when use_sim_time is set
-        elif self.get_parameter("use_sim_time").value:
-            # the whole run is out: this node never reads its clock again, and sim time would
-            # only wake it on every step's /clock (a quarter of a controller's work, measured)
+        # Sim time, where windows are renewed or goals started, comes from the driver's tagged
+        # states (arm_interface.state_clock), never from /clock: /clock carries no tag, and
+        # rclpy's one-message /clock reader lets any message on it hide the driver's newest.
+        # Each new sample renews what is due, so no timer is needed either.
+        self.state_clock = None
+        if self.goals is not None or (self.horizon_s > 0.0
+                                      and self._window_end(0) < self.last_index):
+            from arm_interface.state_clock import StateClock
+
+            self.state_clock = StateClock(self, self.params.namespace, run_key or None,
+                                          on_advance=lambda _t_ns: self._on_sample())
+        if self.get_parameter("use_sim_time").value:
             self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
 
     def description(self) -> dict:
         """The ``<ns>/scenario`` JSON (see the module docstring)."""
         p, arm = self.params, self.arm
         return {"scenario": self.scenario.name,
-                "amplitude_scale": float(self.scenario.amplitude_scale),
+                # a reference source has no amplitude of its own (its description says all)
+                "amplitude_scale": float(getattr(self.scenario, "amplitude_scale", 0.0)),
                 "ramp_time": float(self.scenario.ramp_time),
                 "duration": float(self.duration), "dt": float(arm.dt),
                 "n_steps": int(round(self.duration / arm.dt)), "arm": p.arm,
                 "arm_name": arm.name, "actuation": arm.actuation_model,
                 "n_nodes": int(arm.n_nodes), "tip_radius": float(arm.tip_radius),
-                "namespace": p.namespace}
+                "namespace": p.namespace,
+                **({"source": self.scenario.description()} if p.scenario in SOURCES else {})}
+
+    def _publish_scenario(self) -> None:
+        topic = self.scenario_pub.topic_name
+        self.scenario_pub.publish(String(data=json.dumps(self.description())
+                                         if self.document_key is None else
+                                         command_auth.sign_json(self.document_key, topic,
+                                                                self.description())))
+
+    def sim_time(self) -> float:
+        """The newest sim time seen (s): the stamp of the driver's newest state (0 before the
+        first, and when the whole run's reference went out at start-up)."""
+        return 0.0 if self.state_clock is None else self.state_clock.seconds
+
+    def _on_sample(self) -> None:
+        """A newer state came: renew the window when due, and judge the goals."""
+        if self.goals is not None:
+            self._tick()
+        else:
+            self._renew()
+
+    def start_index(self) -> int:
+        """The first sample a change of the reference may start at: after the newest state
+        (sim time), so no controller has used it yet, and after the newest window's start (a
+        tagged controller drops a window that does not start after the newest it holds)."""
+        newest = int(np.floor(self.sim_time() / self.dt + 1e-6))
+        return max(newest + 1, self.window_start + 1)
+
+    def republish_from(self, start: int) -> None:
+        """The reference changed from sample ``start`` on: a window from there, and the
+        scenario JSON that rebuilds it."""
+        self._publish_window(start)
+        self._publish_scenario()
+
+    def _tick(self) -> None:
+        end = self._window_end(self.window_start)
+        start = self.start_index()
+        if end < self.last_index and start < self.last_index and \
+                self.sim_time() >= (end - GOAL_LEAD_FRACTION * self.horizon_s / self.dt) * self.dt:
+            self._publish_window(start)
+        self.goals.tick()
 
     def _window_end(self, start: int) -> int:
         if self.horizon_s <= 0.0:
@@ -143,7 +227,7 @@ class ReferenceNode(Node):
         end = self._window_end(self.window_start)
         if end >= self.last_index:
             return
-        now = self.get_clock().now().nanoseconds / 1e9
+        now = self.sim_time()
         middle = 0.5 * (self.window_start + end) * self.dt
         if now >= middle:
             self._publish_window(self.window_start + max(1, (end - self.window_start) // 2))
@@ -153,8 +237,10 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from arm_interface.ros_params import die_with_parent
+    from arm_interface.ros_time import harden_time_source
 
     die_with_parent()
+    harden_time_source()  # before any node: a /clock must not end this one
     rclpy.init(args=sys.argv if argv is None else argv,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal()
@@ -168,8 +254,7 @@ def main(argv: list[str] | None = None) -> int:
             # sim time runs, or the driver's heartbeat came: the driver is up. The heartbeat too:
             # a reference node once outlived a killed simulator by 30 s without a word (1 run in
             # about 25); armed on sim time alone, one that missed /clock would never judge
-            clock = node.get_clock()
-            if node.driver.beats > 0 or (clock.ros_time_is_active and clock.now().nanoseconds > 0):
+            if node.driver.beats > 0 or node.sim_time() > 0.0:
                 node.driver.arm()
             if node.driver.check() and not gone.done():
                 print(f"reference: the driver is gone ({node.driver.reason}): exiting", file=sys.stderr,
