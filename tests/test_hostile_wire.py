@@ -207,20 +207,6 @@ def _env(domain_id: int) -> dict[str, str]:
                 ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
 
 
-def _keyed(env: dict[str, str], name: str, run_key: str) -> dict[str, str]:
-    """The environment `soft-arm launch` gives process ``name`` of a run keyed with
-    ``run_key`` (arm_interface.command_auth)."""
-    from arm_interface import command_auth
-
-    out = dict(env)
-    if name in ("simulator", "reference", "recorder"):
-        out[command_auth.RUN_KEY_ENV] = run_key
-    elif name.startswith("segment_controller_"):
-        k = int(name.rsplit("_", 1)[1])
-        out[command_auth.SEGMENT_KEY_ENV] = command_auth.segment_key(run_key, k).hex()
-    return out
-
-
 def _in_process_strain() -> np.ndarray:
     """Strains (T, N+1, 6) of the clean in-process sampled loop."""
     from soft_arm.experiment import ClosedLoop, RunSettings
@@ -270,7 +256,7 @@ def _bag_contents(bag: Path):
 @pytest.fixture(scope="module")
 def hostile_run(tmp_path_factory, domain_ids):
     from arm_interface import command_auth
-    from soft_arm.launcher import LaunchSettings, node_commands
+    from soft_arm.launcher import LaunchSettings, keyed_env, node_commands
 
     tmp = tmp_path_factory.mktemp("hostile")
     env = _env(domain_ids())
@@ -290,7 +276,7 @@ def hostile_run(tmp_path_factory, domain_ids):
         for name, argv in commands.items():
             logs[name] = tmp / f"{name}.log"
             with open(logs[name], "w") as log:
-                procs[name] = subprocess.Popen(argv, env=_keyed(env, name, run_key), stdout=log,
+                procs[name] = subprocess.Popen(argv, env=keyed_env(name, env, run_key), stdout=log,
                                                stderr=subprocess.STDOUT, start_new_session=True)
         end = time.monotonic() + 240
         while procs["simulator"].poll() is None and time.monotonic() < end:

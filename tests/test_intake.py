@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from arm_interface import cdr, command_auth, intake
-from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader, SegmentStateWriter, TagCheck
+from arm_interface.wire_bytes import (SegmentCommandWriter, SegmentReader, SegmentStateWriter,
+                                      TagCheck)
 
 RUN_KEY = "ab" * 32
 KEY = command_auth.segment_key(RUN_KEY, 3)

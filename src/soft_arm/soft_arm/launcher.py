@@ -260,6 +260,25 @@ def check_settings(s: LaunchSettings):
     return arm
 
 
+def keyed_env(name: str, env: dict[str, str], run_key: str | None) -> dict[str, str]:
+    """The environment of process ``name`` of a run keyed with ``run_key`` (hex; None: no
+    keys): the driver, reference node and recorder get the run key, controller k its own
+    segment key only (arm_interface.command_auth); any key inherited from ``env`` is dropped."""
+    from arm_interface import command_auth
+
+    out = {k: v for k, v in env.items()
+           if k not in (command_auth.RUN_KEY_ENV, command_auth.SEGMENT_KEY_ENV)}
+    if run_key is None:
+        return out
+    # the reference node tags the references; the recorder checks tags, it signs nothing
+    if name in ("simulator", "reference", "recorder"):
+        out[command_auth.RUN_KEY_ENV] = run_key
+    elif name.startswith("segment_controller_"):
+        k = int(name.rsplit("_", 1)[1])
+        out[command_auth.SEGMENT_KEY_ENV] = command_auth.segment_key(run_key, k).hex()
+    return out
+
+
 class Launch:
     """The processes of one run; ``run()`` starts, monitors and stops them."""
 
@@ -402,21 +421,6 @@ class Launch:
                 self._say(f"fault drill: SIGKILL {c.name} (pid {c.proc.pid}) at step {done}, "
                           f"t = {t:.3f} s")
 
-    def _child_env(self, name: str, env: dict[str, str], run_key: str | None) -> dict[str, str]:
-        from arm_interface import command_auth
-
-        out = {k: v for k, v in env.items()
-               if k not in (command_auth.RUN_KEY_ENV, command_auth.SEGMENT_KEY_ENV)}
-        if run_key is None:
-            return out
-        # the reference node tags the references; the recorder checks tags, it signs nothing
-        if name in ("simulator", "reference", "recorder"):
-            out[command_auth.RUN_KEY_ENV] = run_key
-        elif name.startswith("segment_controller_"):
-            k = int(name.rsplit("_", 1)[1])
-            out[command_auth.SEGMENT_KEY_ENV] = command_auth.segment_key(run_key, k).hex()
-        return out
-
     def run(self) -> LaunchResult:
         s = self.s
         if s.scenario not in SCENARIOS:
@@ -478,7 +482,7 @@ class Launch:
                 watch = StateTagWatch(run_key, arm.n_segments, s.namespace,
                                       int(env.get("ROS_DOMAIN_ID", "0") or 0))
             for name, argv in node_commands(s, arm.n_segments, bag, resolved):
-                child = self._start(name, argv, self._child_env(name, env, run_key), logs)
+                child = self._start(name, argv, keyed_env(name, env, run_key), logs)
                 if name == "simulator":
                     sim = child
             while not self.interrupted:
