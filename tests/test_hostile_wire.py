@@ -194,6 +194,7 @@ def hostile_main(argv: list[str]) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the test's SIGINT during the teardown
         print("hostile: sent " + json.dumps({"sent": sent, "refused_by_rmw": refused[0]}),
               flush=True)
         node.destroy_node()

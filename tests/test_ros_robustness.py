@@ -460,9 +460,12 @@ def test_required_node_exiting_during_startup_stops_the_simulator_at_once(tmp_pa
                               startup_timeout_s=120.0)
     commands = dict(node_commands(settings, 8, tmp_path / "bag"))
     env = _env(ros_domain_id)
-    procs = {name: subprocess.Popen(commands[name], env=env, stdout=subprocess.DEVNULL,
-                                    stderr=subprocess.STDOUT, start_new_session=True)
-             for name in ("segment_controller_1", "simulator")}
+    logs = {name: tmp_path / f"{name}.log" for name in ("segment_controller_1", "simulator")}
+    procs = {}
+    for name, log in logs.items():
+        with open(log, "w") as fh:
+            procs[name] = subprocess.Popen(commands[name], env=env, stdout=fh,
+                                           stderr=subprocess.STDOUT, start_new_session=True)
     try:
         names = set()
         import rclpy
@@ -478,6 +481,10 @@ def test_required_node_exiting_during_startup_stops_the_simulator_at_once(tmp_pa
         probe.destroy_node()
         rclpy.try_shutdown(context=context)
         assert {"segment_controller_1", "simulator"} <= names, names
+        # on the graph is not yet checking it: the simulator builds its rod first (seconds on a
+        # loaded machine), says "waiting for [...]", then checks its start-up every slice
+        while time.monotonic() < end and "waiting for" not in logs["simulator"].read_text():
+            time.sleep(0.1)
         time.sleep(1.0)  # the simulator's start-up check has seen the controller
         os.kill(procs["segment_controller_1"].pid, signal.SIGTERM)
         t0 = time.monotonic()
