@@ -260,6 +260,9 @@ class SegmentControllerNode(Node):
             raise ParameterError(command_auth.SEGMENT_KEY_ENV, "expected a hex key") from None
         self.command_writer = SegmentCommandWriter(self.nodes, tagged=self.key is not None)
         self.no_reference_said = False
+        #: the newest state, while no window covers it and the next sample: (t_ns, strain,
+        #: rate, measurement), answered when such a window arrives
+        self.waiting_state: tuple | None = None
         self.driver = DriverWatch(self, wire.state_topic(k, ns), ns)
         self.get_logger().info(
             f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}, law "
@@ -383,6 +386,11 @@ class SegmentControllerNode(Node):
         answered = -1 if self.last_stamp_ns is None else self.last_stamp_ns
         held = [w for w in self.trajectories if int(w.t_ns[-1]) >= answered]
         self.trajectories = held[-(MAX_WINDOWS - 1):] + [trajectory]
+        waiting, self.waiting_state = self.waiting_state, None
+        if waiting is not None:
+            # the newest state came before the window that covers it: answer it now (a
+            # lockstep driver is still waiting for this answer)
+            self._answer(*waiting)
         if self.estimator is not None:
             self.estimator.widen_reference_range(trajectory.strain)
         if not self.reference_received.done():
@@ -527,6 +535,7 @@ class SegmentControllerNode(Node):
         if now is not None:
             nxt = self._lookup(t_ns + dt_ns)
         if now is None or nxt is None:
+            self.waiting_state = (t_ns, strain, rate, measurement)
             self.skipped += 1
             if not self.no_reference_said:
                 self.no_reference_said = True
@@ -536,6 +545,7 @@ class SegmentControllerNode(Node):
                     f"driver marks this segment failed (zero actuation)")
             return
         self.no_reference_said = False
+        self.waiting_state = None
         try:
             if self.last_stamp_ns is None or abs(t_ns - self.last_stamp_ns - dt_ns) > STAMP_TOLERANCE_NS:
                 self._restart_law(now, t_ns)
