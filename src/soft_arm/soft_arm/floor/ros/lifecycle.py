@@ -14,8 +14,8 @@ import sys
 from typing import Callable
 
 RESULT_PREFIX = "floor-result "
-#: s the teardown may take before the process ends itself with its exit status (a twin was
-#: seen once in about 40 runs still in its teardown 10 s after its result line)
+#: s the teardown may take before the process ends itself with its exit status (a teardown can
+#: hang in the RMW; the result line is already out, so nothing is lost by ending it)
 TEARDOWN_S = 5.0
 
 
