@@ -1,5 +1,5 @@
 """`soft-arm reproduce` on a shortened plan: both starts (rest, reference) per mode, the table
-with the whole-run and shape columns, and the README summary."""
+with the whole-run and shape columns, and the results summary (docs/results.md)."""
 from __future__ import annotations
 
 import json

@@ -4,7 +4,7 @@ Modes: active_stress implicit, active_stress sampled, distributed_load implicit 
 plus one run with a failed segment. Every mode runs twice: from rest (the default: passive
 equilibrium, reference ramped in, scored after the settling time) and `initial=reference` (the
 paper's start on the t_0 reference, scored over the whole run). Each run also writes its own
-metrics.json and figures; `summary.md` is the README's table (hydrogel, active_stress, sampled,
+metrics.json and figures; `summary.md` is docs/results.md's table (hydrogel, active_stress, sampled,
 default gains).
 """
 from __future__ import annotations
@@ -127,7 +127,7 @@ def table(results: list[dict]) -> str:
 
 
 def summary(results: list[dict], arm: str = "hydrogel") -> str:
-    """The README's table: per scenario, hydrogel, active_stress, sampled, default gains; from
+    """docs/results.md's table: per scenario, hydrogel, active_stress, sampled, default gains; from
     rest (after settling) with the shape errors, the paper's figure, and the paper's start."""
     from segment_controller.law import DEFAULT_GAINS
 
