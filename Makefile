@@ -20,7 +20,7 @@ ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN)
 # `make test TESTS=tests/test_config.py` runs a subset
 TESTS ?= tests
 
-.PHONY: venv test demo bench reproduce constraints clean distclean
+.PHONY: venv test lint demo bench reproduce constraints clean distclean
 
 # the controllers' law compiled ahead of time (segment_controller.law_kernel): a controller
 # process then starts without importing numba; without a C compiler it says so and the
@@ -59,7 +59,11 @@ $(STAMP): requirements.txt requirements-constraints.txt $(PACKAGING)
 	touch $@
 
 test: venv
+	$(VENV)/bin/ruff check src tests
 	$(ROS_ENV) $(PY) -m pytest $(TESTS) -q
+
+lint: venv
+	$(VENV)/bin/ruff check src tests
 
 demo: venv
 	$(ROS_ENV) $(VENV)/bin/soft-arm launch bending --out out/demo

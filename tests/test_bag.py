@@ -19,7 +19,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHONPATH = os.pathsep.join(
-    str(ROOT / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller", "reference_gen", "soft_arm")
+    str(ROOT / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller",
+                                    "reference_gen", "soft_arm")
 )
 VENV_PYTHON = ROOT / ".venv" / "bin" / "python"
 PYTHON = str(VENV_PYTHON if VENV_PYTHON.exists() else sys.executable)
@@ -68,8 +69,10 @@ def _publisher_main(mode: str) -> None:
 
     state = node.create_publisher(JointState, wire.state_topic(1), ros_wire.qos_profile("state"))
     if mode == "normal":
-        reference = node.create_publisher(JointTrajectory, wire.reference_topic(1), ros_wire.qos_profile("reference"))
-        command = node.create_publisher(JointState, wire.command_topic(2), ros_wire.qos_profile("command"))
+        reference = node.create_publisher(JointTrajectory, wire.reference_topic(1),
+                                          ros_wire.qos_profile("reference"))
+        command = node.create_publisher(JointState, wire.command_topic(2),
+                                        ros_wire.qos_profile("command"))
         clock = node.create_publisher(Clock, wire.CLOCK_TOPIC, ros_wire.qos_profile("clock"))
         extra = node.create_publisher(String, "/arm/extra", 10)
         outside = node.create_publisher(String, "/not_the_arm/chatter", 10)
@@ -113,7 +116,8 @@ def _publisher_main(mode: str) -> None:
 # ---- helpers ----------------------------------------------------------------------------------
 def _env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
-    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONPATH=PYTHONPATH)
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain),
+               PYTHONPATH=PYTHONPATH)
     return env
 
 
@@ -158,7 +162,23 @@ def _metadata_counts(bag: Path) -> dict[str, int]:
         info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     except (OSError, TypeError, KeyError, yaml.YAMLError):
         return {}
-    return {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    return {t["topic_metadata"]["name"]: t["message_count"]
+            for t in info["topics_with_message_count"]}
+
+
+def _rosbag2_metadata(mcap_file: Path) -> dict:
+    """The metadata in the file's last ``rosbag2`` record (the one rosbag2's reader keeps), read
+    with mcap's own reader; it must equal metadata.yaml's."""
+    import yaml
+    from mcap.reader import make_reader
+
+    with open(mcap_file, "rb") as f:
+        records = [m for m in make_reader(f).iter_metadata() if m.name == "rosbag2"]
+    assert records, f"{mcap_file} has no rosbag2 metadata record"
+    info = yaml.safe_load(records[-1].metadata["serialized_metadata"])
+    beside = yaml.safe_load((mcap_file.parent / "metadata.yaml").read_text())
+    assert beside == {"rosbag2_bagfile_information": info}
+    return info
 
 
 def _rosbags_read(bag: Path) -> dict[str, list]:
@@ -201,11 +221,13 @@ def test_writer_round_trip_with_independent_readers(tmp_path):
         w.add_topic("/clock", "rosgraph_msgs/msg/Clock")
         for i in range(30):
             s, r = _state_values(i)
-            w.write_message("/arm/segment_1/state", ros_wire.pack_state(None, 0.1 * i, NODES_1, s, r), 10**18 + i)
+            w.write_message("/arm/segment_1/state",
+                            ros_wire.pack_state(None, 0.1 * i, NODES_1, s, r), 10**18 + i)
             w.write_message("/clock", Clock(clock=ros_wire.time_msg(0.1 * i)), 10**18 + i)
     assert _metadata_counts(bag) == {"/arm/segment_1/state": 30, "/clock": 30}
     text = message_definition("sensor_msgs/msg/JointState")
-    assert text.startswith("# This is a message") and "\n" + "=" * 80 + "\nMSG: std_msgs/msg/Header\n" in text
+    assert (text.startswith("# This is a message")
+            and "\n" + "=" * 80 + "\nMSG: std_msgs/msg/Header\n" in text)
     assert "MSG: builtin_interfaces/msg/Time" in text
     for msgs in (_rosbags_read(bag), _mcap_read(bag / "bag_0.mcap")):
         assert len(msgs["/arm/segment_1/state"]) == 30 and len(msgs["/clock"]) == 30
@@ -296,6 +318,15 @@ def test_recorder_records_everything_published(tmp_path):
     for topic, n in expected.items():
         assert counts.get(topic) == n, (topic, counts)
     assert "/not_the_arm/chatter" not in counts
+    info = _rosbag2_metadata(bag / "run_0.mcap")  # the .mcap alone says as much
+    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert {t: topics[t]["message_count"] for t in expected} == expected
+    assert info["ros_distro"] == "jazzy" and info["message_count"] == sum(counts.values())
+    # RIHS01 hashes as Jazzy publishes them
+    assert topics["/arm/segment_1/state"]["topic_metadata"]["type_description_hash"] == \
+        "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
+    assert topics["/arm/extra"]["topic_metadata"]["type_description_hash"] == \
+        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
 
     times, ref, ref_rate, ref_accel = _reference_values()
     for msgs in (_rosbags_read(bag), _mcap_read(bag / "run_0.mcap")):
@@ -349,10 +380,12 @@ def test_recorder_killed_loses_under_a_second(tmp_path):
     msgs = everything["/arm/segment_1/state"]
     # (besides the states: the recorder's own status on /diagnostics)
     assert report.messages == sum(len(v) for v in everything.values()) and len(msgs) > 100
+    assert _rosbag2_metadata(bag / "killed_0.mcap")["message_count"] == report.messages
     seq = [int(m.position[0]) for m in msgs]
     assert seq == list(range(seq[0], seq[0] + len(seq)))  # contiguous: nothing dropped inside
     last_stamp = msgs[-1].header.stamp.sec + msgs[-1].header.stamp.nanosec * 1e-9
-    print(f"killed recorder: {len(msgs)} messages recovered, the last {t_kill - last_stamp:.3f} s before the kill")
+    print(f"killed recorder: {len(msgs)} messages recovered, the last {t_kill - last_stamp:.3f} s "
+          "before the kill")
     assert t_kill - last_stamp < 1.0
     assert len(_mcap_read(bag / "killed_0.mcap")["/arm/segment_1/state"]) == len(msgs)
 

@@ -111,7 +111,8 @@ def test_fixed_layout_reader_reads_its_layout_exactly_and_nothing_else(case):
     def same(view, data):
         ref = cdr.decode_joint_state(data)
         return (view.names_matched and (view.sec, view.nanosec, view.frame_id)
-                == (ref.sec, ref.nanosec, ref.frame_id) and view.names_raw == enc.names_matcher.block
+                == (ref.sec, ref.nanosec, ref.frame_id)
+                and view.names_raw == enc.names_matcher.block
                 and all(np.array_equal(getattr(view, a), getattr(ref, a))
                         for a in ("position", "velocity", "effort")))
 

@@ -153,11 +153,15 @@ def test_feedforward_only_holds_a_constant_reference_exactly(timing):
 @pytest.mark.parametrize("timing", ["implicit", "sampled"])
 def test_feedforward_tracks_fast_shear_with_bdf_consistent_rates(timing):
     """Shear (omega dt = 2.2), feedforward only: the law's BDF reference rates match the plant's
-    damping exactly, so only inertia, drag and the buoyant weight are left (measured 0.318 % /
-    0.320 % NRMSE, vx / vy, both timings, with the mass conserved at rho A0 per reference length:
-    0.005 % when the plant wrongly lost mass with its area). Measured for contrast, not asserted:
-    analytic rates give 35 % (they differ from the BDF rate by order one at omega dt = 2.2), and
-    the reference fed one step late gives 64 %."""
+    damping exactly, so only the loads it does not feed forward are left, and of those nearly
+    only the arm's own inertia (its mass conserved at rho A0 per reference length): the
+    translational acceleration of the rod beyond the node's own, which no local law feeds
+    forward, about 0.32 % NRMSE here with or without gravity and fluid (with a negligible mass
+    the same loop holds the reference some fifty times closer). The bound allows 10 % over it.
+    Measured for contrast, not asserted: analytic rates give 35 % (they differ from the BDF rate
+    by order one at omega dt = 2.2), and the reference fed one step late gives 64 %."""
     result = run_scenario("shear", timing, ControlGains(p1=0, v1=0, p2=0, v2=0), 3.0)
     assert set(result) == {"vx", "vy"}
-    assert result["vx"].mean_percent < 0.5 and result["vy"].mean_percent < 0.5
+    figures = (result["vx"].mean_percent, result["vy"].mean_percent)
+    print(f"\n[shear feedforward, {timing}] vx / vy {figures[0]:.4f} / {figures[1]:.4f} %")
+    assert max(figures) < 0.35, figures

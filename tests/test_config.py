@@ -49,7 +49,8 @@ def test_hydrogel_preset_values():
 
 
 @pytest.mark.parametrize("name", ["hydrogel", "silicone_rubber"])
-def test_tapered_bending_eigenvalue_is_the_rayleigh_quotient_of_inverse_iteration(name, monkeypatch):
+def test_tapered_bending_eigenvalue_is_the_rayleigh_quotient_of_inverse_iteration(
+        name, monkeypatch):
     """The tapered beam's lowest w^2 of K q = w^2 M q (numpy, no scipy at start-up) against the
     Rayleigh quotient of 200 inverse iterations on the same matrices (error quadratic in the
     mode's); scipy.linalg.eigh agrees to its own rounding (8e-9 measured)."""
@@ -75,7 +76,8 @@ def test_tapered_bending_eigenvalue_is_the_rayleigh_quotient_of_inverse_iteratio
     reference = (q @ k @ q) / (q @ m @ q)
     assert solve(k, m) == pytest.approx(reference, rel=1e-10)
     assert frequency == pytest.approx(math.sqrt(reference) / (2 * math.pi), rel=1e-10)
-    assert eigh(k, m, eigvals_only=True, subset_by_index=[0, 0])[0] == pytest.approx(reference, rel=1e-7)
+    assert (eigh(k, m, eigvals_only=True, subset_by_index=[0, 0])[0]
+            == pytest.approx(reference, rel=1e-7))
 
 
 def test_nearly_uniform_arm_meets_the_cantilever_formula():
@@ -287,7 +289,8 @@ def test_rcl_accepts_nodes_yaml(ros_env):
         "rclpy.init(args=sys.argv)\n"
         "out = {}\n"
         "for name in ('simulator', 'reference', 'recorder', 'segment_controller_5'):\n"
-        "    node = Node(name, namespace='/arm', automatically_declare_parameters_from_overrides=True)\n"
+        "    node = Node(name, namespace='/arm', "
+        "automatically_declare_parameters_from_overrides=True)\n"
         "    out[name] = {k: p.value for k, p in node.get_parameters_by_prefix('').items()}\n"
         "    node.destroy_node()\n"
         "rclpy.shutdown()\n"

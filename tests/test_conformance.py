@@ -9,6 +9,7 @@
 """
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import sys
@@ -19,7 +20,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHONPATH = os.pathsep.join(
-    str(ROOT / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller", "reference_gen", "soft_arm")
+    str(ROOT / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller",
+                                    "reference_gen", "soft_arm")
 )
 VENV_PYTHON = ROOT / ".venv" / "bin" / "python"
 PYTHON = str(VENV_PYTHON if VENV_PYTHON.exists() else sys.executable)
@@ -36,10 +38,13 @@ def _driver_main() -> int:
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Empty, Int64, String
 
-    from arm_interface import wire
+    from arm_interface import command_auth, wire
     from arm_interface.config import load_arm
-    from arm_interface.ros_wire import WireError, pack_state, qos_profile, stamp_ns, time_msg, unpack_command
+    from arm_interface.ros_params import driver_alive_qos, leased_qos
+    from arm_interface.ros_wire import (WireError, pack_state, qos_profile, stamp_ns, time_msg,
+                                        unpack_command)
 
     sys.path.insert(0, str(ROOT / "examples"))
     import tag_state  # what a hardware driver would copy: the standard library only
@@ -61,13 +66,33 @@ def _driver_main() -> int:
                 k: tag_state.segment_key(run_key, k) for k in self.segments}
             self.nodes = {k: tuple(int(j) for j in arm.segment_nodes(k)) for k in self.segments}
             self.offset = {k: np.zeros((len(v), 6)) for k, v in self.nodes.items()}
-            self.state_pubs = {k: self.create_publisher(JointState, wire.state_topic(k, ns), qos_profile("state"))
+            self.state_pubs = {k: self.create_publisher(JointState, wire.state_topic(k, ns),
+                                                        qos_profile("state"))
                                for k in self.segments}
             self.subs = {k: self.create_subscription(JointState, wire.command_topic(k, ns),
-                                                     lambda m, k=k: self.on_command(k, m), qos_profile("command"))
+                                                     lambda m, k=k: self.on_command(k, m),
+                                                     qos_profile("command"))
                          for k in self.segments}
             self.clock_pub = self.create_publisher(Clock, wire.CLOCK_TOPIC, qos_profile("clock"))
-            self.diag_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC, qos_profile("diagnostics"))
+            self.diag_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
+                                                  qos_profile("diagnostics"))
+            ns = wire.normalize_namespace(ns)
+            self.alive_pub = self.create_publisher(Empty, ns + wire.DRIVER_ALIVE_SUFFIX,
+                                                   driver_alive_qos())
+            self.create_timer(wire.DRIVER_HEARTBEAT_PERIOD_S,
+                              lambda: self.alive_pub.publish(Empty()))
+            self.acked = None  # the recorder's newest acknowledged stamp (ns); -1: READY
+            self.create_subscription(Int64, ns + wire.RECORDER_ACK_SUFFIX, self.on_ack,
+                                     leased_qos())
+            self.blocked = False
+            n_steps = round(float(self.get_parameter("duration").value) / self.dt)
+            doc = {"arm": "hydrogel", "n_steps": n_steps, "dt": self.dt,
+                   "n_segments": arm.n_segments}
+            topic = ns + wire.DESCRIPTION_SUFFIX
+            self.doc_pub = self.create_publisher(String, topic, qos_profile(wire.DOCUMENT_QOS))
+            self.doc_pub.publish(String(
+                data=command_auth.sign_json(command_auth.document_key(run_key), topic, doc)
+                if run_key else json.dumps(doc)))
             self.step = 0
             self.started = False
             self.waiting = False
@@ -81,15 +106,28 @@ def _driver_main() -> int:
             self.create_timer(0.2, self.diagnostics)
 
         def ready(self) -> bool:
-            # controller + recorder on every state topic, a controller on every command topic
-            return all(self.state_pubs[k].get_subscription_count() >= 2 and self.subs[k].get_publisher_count() >= 1
-                       for k in self.segments)
+            # controller k and the recorder, by name (other nodes read the states too), on every
+            # state topic, and matched; a controller on every command topic
+            def readers(k):
+                return {e.node_name for e in
+                        self.get_subscriptions_info_by_topic(self.state_pubs[k].topic_name)}
+
+            return all({f"segment_controller_{k}", "recorder"} <= readers(k)
+                       and self.state_pubs[k].get_subscription_count() >= 2
+                       and self.subs[k].get_publisher_count() >= 1 for k in self.segments)
+
+        def on_ack(self, msg) -> None:
+            self.acked = max(msg.data, -1 if self.acked is None else self.acked)
 
         def tick(self) -> None:
+            if self.blocked:
+                self.advance_publish()
+                return
             if not self.started:
                 if self.defect != "no_wait" and not self.ready():
                     self.matched_at = None
-                elif self.defect == "no_wait" or time.monotonic() - (self.matched_at or time.monotonic()) >= 0.3:
+                elif (self.defect == "no_wait"
+                      or time.monotonic() - (self.matched_at or time.monotonic()) >= 0.3):
                     self.started = True  # matched for settle_s = 0.3 s, as the simulator
                     self.publish()
                 elif self.matched_at is None:
@@ -110,8 +148,10 @@ def _driver_main() -> int:
             self.clock_pub.publish(Clock(clock=time_msg(t)))
             for k in self.segments:
                 n = len(self.nodes[k])
-                strain = np.tile([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (n, 1)) + 0.01 * np.sin(t) + 1e-3 * self.offset[k]
-                nodes = tuple(j - 1 for j in self.nodes[k]) if self.defect == "wrong_names" else self.nodes[k]
+                strain = (np.tile([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (n, 1)) + 0.01 * np.sin(t)
+                          + 1e-3 * self.offset[k])
+                nodes = (tuple(j - 1 for j in self.nodes[k]) if self.defect == "wrong_names"
+                         else self.nodes[k])
                 msg = pack_state(None, t, nodes, strain, np.full((n, 6), 0.01 * np.cos(t)))
                 if self.keys is not None and self.defect != "no_tags":
                     tag_state.tag_state(msg, self.keys[k])
@@ -143,7 +183,14 @@ def _driver_main() -> int:
         def advance(self) -> None:
             self.waiting = False
             self.step += 1
-            self.publish()
+            self.advance_publish()
+
+        def advance_publish(self) -> None:
+            """Lockstep back-pressure: sample i once the recorder holds sample i - 2."""
+            need = wire.seconds_to_nanoseconds((self.step - 2) * self.dt)
+            self.blocked = self.acked is not None and self.step >= 2 and self.acked < need
+            if not self.blocked:
+                self.publish()
 
         def diagnostics(self) -> None:
             level = DiagnosticStatus.WARN if self.failed or self.rejected else DiagnosticStatus.OK
@@ -151,7 +198,8 @@ def _driver_main() -> int:
                       "command_timeouts": sum(self.timeouts.values()),
                       "rejected_commands": self.rejected, "late_commands": self.late}
             status = DiagnosticStatus(level=level, name="tiny_driver", message="running",
-                                      values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+                                      values=[KeyValue(key=k, value=str(v))
+                                              for k, v in values.items()])
             self.diag_pub.publish(DiagnosticArray(status=[status]))
 
     rclpy.init(args=sys.argv)
@@ -180,7 +228,8 @@ def _tiny(defect: str) -> str:
 
 
 def _run(driver: str, domain_id: int, log_dir, **kw):
-    report = conformance.run_conformance(driver, domain_id=domain_id, extra_env={"PYTHONPATH": PYTHONPATH},
+    report = conformance.run_conformance(driver, domain_id=domain_id,
+                                         extra_env={"PYTHONPATH": PYTHONPATH},
                                          log_dir=log_dir, **kw)
     print(report.table())
     return report
@@ -215,14 +264,15 @@ def test_suite_catches_defect(defect, ros_domain_id, tmp_path):
 def test_cli_catches_wrong_names(ros_domain_id, capsys, monkeypatch, tmp_path):
     """Through the CLI: exit status 1, and a defect of one kind fails that check alone."""
     monkeypatch.setenv("PYTHONPATH", PYTHONPATH)
-    code = conformance.main(["--driver", _tiny("wrong_names"), "--domain-id", str(ros_domain_id), "--steps", "8",
-                             "--log-dir", str(tmp_path)])
+    code = conformance.main(["--driver", _tiny("wrong_names"), "--domain-id", str(ros_domain_id),
+                             "--steps", "8", "--log-dir", str(tmp_path)])
     out = capsys.readouterr().out
     assert code == 1, out
     rows = {line.split()[0]: line.split()[1] for line in out.splitlines()
             if line.split() and line.split()[0] in dict(conformance.CHECKS)}
     assert len(rows) == len(conformance.CHECKS), out
-    assert {name for name, result in rows.items() if result == "FAIL"} == EXPECTED_FAILURES["wrong_names"], out
+    assert ({name for name, result in rows.items() if result == "FAIL"}
+            == EXPECTED_FAILURES["wrong_names"]), out
 
 
 def test_suite_catches_a_driver_that_does_not_tag(ros_domain_id, capsys, monkeypatch, tmp_path):
@@ -246,14 +296,15 @@ def test_suite_catches_a_driver_that_does_not_tag(ros_domain_id, capsys, monkeyp
 
 
 def test_driver_that_does_not_start(ros_domain_id, tmp_path):
-    report = _run(f"{shlex.quote(PYTHON)} -c 'import sys; sys.exit(3)'", ros_domain_id, tmp_path, steps=8,
-                  startup_timeout=5.0)
+    report = _run(f"{shlex.quote(PYTHON)} -c 'import sys; sys.exit(3)'", ros_domain_id, tmp_path,
+                  steps=8, startup_timeout=5.0)
     assert not report.passed
     assert "exited with code 3" in report.check("driver_starts").reason
 
 
 def test_simulator_passes(ros_domain_id, tmp_path):
-    report = _run(conformance.DEFAULT_DRIVER.replace(shlex.quote(sys.executable), shlex.quote(PYTHON)),
+    report = _run(conformance.DEFAULT_DRIVER.replace(shlex.quote(sys.executable),
+                                                     shlex.quote(PYTHON)),
                   ros_domain_id, tmp_path, steps=16)
     assert report.passed, report.table() + "\n" + report.driver_log
     assert "each tagged with its segment's key" in report.check("states_tagged").reason
@@ -269,8 +320,10 @@ def _harness_after_step(last_step: int, clock_steps: list[int]):
     from soft_arm.conformance import _State
 
     dt_ns = 100_000_000
-    states = {1: [_State(0.0, i * dt_ns, [], np.zeros(0), np.zeros(0)) for i in range(last_step + 1)]}
-    return SimpleNamespace(lock=threading.Lock(), states=states, clock=[i * dt_ns for i in clock_steps],
+    states = {1: [_State(0.0, i * dt_ns, [], np.zeros(0), np.zeros(0))
+                  for i in range(last_step + 1)]}
+    return SimpleNamespace(lock=threading.Lock(), states=states,
+                           clock=[i * dt_ns for i in clock_steps],
                            sent={}, recorder_first_stamp={}, dt_ns=dt_ns)
 
 

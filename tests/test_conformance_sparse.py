@@ -3,7 +3,9 @@
 - The name rule alone (no DDS): full sensing, sparse channels (``"<first>-<last>/vx"``, points
   ``"<j>/vx"``, mixed) and gaps conform; each malformed layout is named in one line.
 - Over DDS: the simulator publishing only what it senses (2 mean channels per segment, no rates,
-  dropped samples as gaps) passes every check; the same driver with overlapping channel names
+  dropped samples as gaps) passes every check when the controllers are configured for it
+  (``estimator=True``, the CLI's --estimator), and fails ``controller_layout`` alone, in the
+  controllers' own words, when they are not; the same driver with overlapping channel names
   (this file run as a script: the simulator node with ``ros_wire.channel_names`` bent) fails
   ``joint_names`` alone, with a one-line reason.
 """
@@ -84,9 +86,10 @@ def test_malformed_layouts_are_named(names, why):
     assert problem.startswith(why) and "\n" not in problem, problem
 
 
-def _run(driver: str, domain_id: int, log_dir):
+def _run(driver: str, domain_id: int, log_dir, estimator: bool = True):
     conformance = pytest.importorskip("soft_arm.conformance")
-    report = conformance.run_conformance(driver, domain_id=domain_id, steps=12, log_dir=log_dir)
+    report = conformance.run_conformance(driver, domain_id=domain_id, steps=12, log_dir=log_dir,
+                                         estimator=estimator)
     print(report.table())
     return report
 
@@ -101,6 +104,21 @@ def test_simulator_sensing_sparse_without_rates_with_gaps_passes(ros_domain_id, 
     names = report.check("joint_names").reason
     assert "sparse sensing on 8 segments (segment 1: 1-5, 6-10)" in names and " gaps" in names
     assert report.check("values_finite").reason.endswith("(no rates)")
+
+
+def test_sparse_layout_fails_for_the_default_controllers(ros_domain_id, tmp_path):
+    """Without estimator:=true the controllers refuse these states: controller_layout alone
+    fails, with the controller's own reason and what to configure."""
+    pytest.importorskip("rclpy")
+    driver = (f"{shlex.quote(PYTHON)} -m cosserat_sim.ros.simulator_node --ros-args "
+              "-p sensed_nodes_per_segment:=2 -p publish_rates:=false")
+    report = _run(driver, ros_domain_id, tmp_path, estimator=False)
+    assert {c.name for c in report.failed} == {"controller_layout"}, report.table()
+    reason = report.check("controller_layout").reason
+    assert "\n" not in reason
+    assert reason.startswith("segment 1 at t = 0 s: the controllers reject it (unknown joint "
+                             "name '1-5/vx'"), reason
+    assert "estimator:=true" in reason
 
 
 def test_driver_with_overlapping_channels_fails_joint_names_alone(ros_domain_id, tmp_path):

@@ -95,7 +95,8 @@ def test_controller_ignores_everything_outside_its_segment():
         ctl = SegmentController(arm.segment(4), gains, "sampled", "analytic")
         cmds = []
         for i in range(5):
-            now, nxt = scenario.segment_reference(4, i * 0.1), scenario.segment_reference(4, (i + 1) * 0.1)
+            now, nxt = (scenario.segment_reference(4, i * 0.1),
+                        scenario.segment_reference(4, (i + 1) * 0.1))
             # the sections of the measured stretch: incompressible, A / A0 = 1 / |v|
             K, B, _ = by_hand_matrices(radius, 1.0 / np.sqrt((x[:, :3] ** 2).sum(axis=1)),
                                        arm.material, 0.8)
@@ -378,24 +379,73 @@ def _scenario_commands(options, steps=30, strain_of=None, integrate=lambda i: Tr
     return ctl, np.array(out)
 
 
+def _lagged(commands, lag, dt, substeps=200):
+    """The actuator tau_a a' = u - a, written here from its ODE (not the plant's model): each
+    command held over dt, integrated by classical RK4 in ``substeps`` substeps from a = 0 (its
+    local error, (h/tau_a)^5 / 120 per substep, is far below the bounds below)."""
+    h = dt / substeps
+    a, out = np.zeros_like(commands[0]), []
+    for u in commands:
+        for _ in range(substeps):
+            k1 = (u - a) / lag
+            k2 = (u - (a + 0.5 * h * k1)) / lag
+            k3 = (u - (a + 0.5 * h * k2)) / lag
+            k4 = (u - (a + h * k3)) / lag
+            a = a + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        out.append(a.copy())
+    return np.array(out)
+
+
 def test_lag_inversion_makes_the_lagged_actuator_deliver_the_law():
-    from cosserat_sim.actuators import ActuatorModel, ActuatorSettings
+    """Through a first-order lag the full inversion delivers the law's own actuation at every
+    t_{i+1} (to the RK4 error); the uninverted command reaches only 1 - exp(-dt/tau_a) of each
+    change (tau_a = 1.5 s, dt = 0.1 s: 6.4 %), so it misses by most of the law."""
     from segment_controller.law import LawOptions
 
+    lag, dt = 1.5, hydrogel().dt
     _, plain = _scenario_commands(LawOptions())
-    _, inverted = _scenario_commands(LawOptions(actuator_lag=1.5))
-    actuator = ActuatorModel(ActuatorSettings(lag=1.5), 0.1, plain.shape[1])
-    delivered = np.array([actuator.step(u) for u in inverted])
-    np.testing.assert_allclose(delivered, plain, rtol=1e-9, atol=1e-15)
-    assert np.max(np.abs(inverted - plain)) > 1.0 * np.max(np.abs(plain))  # it does lead
+    _, inverted = _scenario_commands(LawOptions(actuator_lag=lag))
+    scale = np.max(np.abs(plain), axis=0)  # per component: forces and moments differ by 1e4
+    miss = float(np.max(np.abs(_lagged(inverted, lag, dt) - plain) / scale))
+    assert miss < 1e-9, miss
+    # what the lag alone makes of the law: its first sample reaches 1 - exp(-dt/tau_a) of it
+    undone = _lagged(plain, lag, dt)
+    np.testing.assert_allclose(undone[0], (1.0 - math.exp(-dt / lag)) * plain[0], rtol=1e-9)
+    assert np.max(np.abs(undone - plain) / scale) > 0.5
 
 
 def test_feedforward_only_lag_inversion_inverts_the_feedforward():
+    """``feedforward``: the lagged actuator delivers the feedforward at t_{i+1} exactly and the
+    feedback lagged. With the feedforward f (the command of the same controller without
+    feedback gains) and the feedback b = law - f: a_{i+1} - f_{i+1} follows the lag driven by b
+    from a_0 - f_0 = -f_0 (the actuators start at zero, the model as if they held f_0)."""
     from segment_controller.law import LawOptions
 
+    lag, dt = 1.0, hydrogel().dt
+    options = LawOptions(actuator_lag=lag, lag_inversion="feedforward")
     _, plain = _scenario_commands(LawOptions())
-    _, ff = _scenario_commands(LawOptions(actuator_lag=1.0, lag_inversion="feedforward"))
-    assert not np.allclose(ff[1:], plain[1:]) and np.all(np.isfinite(ff))
+    _, sent = _scenario_commands(options)
+    arm = hydrogel()
+    scenario = get_scenario("bending", arm)
+    seg = arm.segment(5)
+    nodes = np.asarray(seg.nodes)
+    bare = SegmentController(seg, ControlGains(p1=0, v1=0, p2=0, v2=0, i1=0, i2=0), "sampled")
+    ff = []
+    for i in range(len(plain)):
+        now, nxt = scenario.reference(i * dt, nodes), scenario.reference((i + 1) * dt, nodes)
+        x = now.strain - 0.05
+        ff.append(bare.command(x, np.zeros_like(x), now, nxt))
+    ff = np.array(ff)
+    feedback = plain - ff
+    # b_{i+1} = phi b_i + (1 - phi) b_law_i: the lag on the feedback alone, with the shift of
+    # the start (-f_0) decaying as phi^(i+1)
+    phi = math.exp(-dt / lag)
+    expected = ff + _lagged(feedback, lag, dt) - np.array(
+        [phi ** (i + 1) for i in range(len(ff))])[:, None, None] * ff[0]
+    scale = np.max(np.abs(plain), axis=0)
+    miss = float(np.max(np.abs(_lagged(sent, lag, dt) - expected) / scale))
+    assert miss < 1e-9, miss
+    assert np.max(np.abs(feedback) / scale) > 0.1  # the feedback is not negligible here
 
 
 def test_saturated_commands_are_clamped_and_do_not_wind_the_integral_up():

@@ -20,6 +20,9 @@ from soft_arm.floor.lockstep import DriverLockstep, RecorderAcks, cdr_stamp_ns
 STEPS = 50
 DT_S = 0.1  # the hydrogel preset's
 SEGMENTS = tuple(range(1, 9))
+#: the first samples, published while a recorder's reader that the start-up rule does not wait
+#: for may still be matching (docs/bench_system.md); nothing after them may go unrecorded
+STARTUP_SAMPLES = 10
 
 
 def _stamp(i: int) -> int:
@@ -172,13 +175,19 @@ def test_floor_with_recorder_completes_every_step_acknowledged(ros_domain_id, tm
     assert rec["acks_published"] == STEPS + 1 and rec["acked_ns"] == _stamp(STEPS), rec
     assert d["last_ack_ns"] == _stamp(STEPS) == d["last_stamp_ns"], d
     messages = rec["messages"]
-    # the other topics: recorded, never twice; the start-up rule (the simulator's too) does not
-    # wait until the recorder's side of their match is up, so their first samples can go
-    # unrecorded (seen: step 0's backbone, the first 9 commands of a segment)
-    counts = {t: messages[t] for t in [wire.CLOCK_TOPIC, wire.backbone_topic()]
+    # /clock: the start-up rule waits for the recorder's /clock reader too, and each recorded
+    # state needs its /clock, so every one is recorded, once
+    assert messages[wire.CLOCK_TOPIC] == STEPS + 1, messages
+    # commands, backbone and markers: the start-up rule checks the driver's own matches only,
+    # not the recorder's readers of these, so their first samples may go out before the
+    # recorder's side has matched; from the match on, reliable delivery within the back-pressure
+    # window records every one, and none twice
+    counts = {t: messages[t] for t in [wire.backbone_topic()]
               + [wire.command_topic(k) for k in SEGMENTS]}
-    assert all(1 <= n <= STEPS + 1 for n in counts.values()), counts
-    assert 1 <= messages[wire.markers_topic()] <= STEPS // 10 + 1, messages
+    assert all(STEPS + 1 - STARTUP_SAMPLES <= n <= STEPS + 1 for n in counts.values()), counts
+    markers = len([i for i in range(STEPS + 1) if i % 10 == 0 or i == STEPS])
+    early = len([i for i in range(STARTUP_SAMPLES) if i % 10 == 0])
+    assert markers - early <= messages[wire.markers_topic()] <= markers, messages
     assert rec["driver_gone"]
 
 

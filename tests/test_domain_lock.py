@@ -216,4 +216,9 @@ def test_a_second_launch_on_a_live_domain_starts_nothing_and_the_first_stays_its
     assert metrics["settings"]["scenario"] == "bending"
     assert metrics["samples"] == 1200 and metrics["complete"] is True  # 120 s at dt = 0.1 s
     assert metrics.get("stopped_with_error") is None
-    assert metrics["nrmse_percent"]["ux"] < 5.0
+    # scored as the bending it ran, as well as bending tracks (docs/results.md: ux 0.016 %,
+    # uy 0.00017 %): a report mixed with the second run's scenario, or a loop that left the
+    # sag (2.5 % without the integral), is far above
+    nrmse = metrics["nrmse_percent"]
+    print(f"\n[first run's bending] nrmse {nrmse}")
+    assert nrmse["ux"] < 0.02 and nrmse["uy"] < 0.001, nrmse

@@ -184,7 +184,15 @@ def test_the_noise_level_is_measured_and_softens_only_the_curvature_feedback():
     np.testing.assert_array_equal(off.feedback_scale, 1.0)
 
 
+def _line_fit(s, values):
+    """Least-squares line in s through each column of values (n, k), at the nodes s (n,)."""
+    return np.stack([np.polyval(np.polyfit(s, column, 1), s) for column in values.T], axis=1)
+
+
 def test_the_adaptation_learns_from_the_unfiltered_error_on_v_and_the_filtered_one_on_u():
+    """On v (no reference range: its filters as set, the error fully projected) the adaptation
+    gets this sample's measured error projected onto a line in s, unfiltered in time; on u the
+    filtered estimate."""
     rng = np.random.default_rng(5)
     est = SegmentEstimator(SEG, EstimatorSettings())
     assert est.adaptation_error is None
@@ -192,12 +200,68 @@ def test_the_adaptation_learns_from_the_unfiltered_error_on_v_and_the_filtered_o
         x, xt = _reference(i * SEG.dt)
         y = x - 0.5 + 0.1 * rng.standard_normal(x.shape)
         xe, _ = est.update(_measure(i * SEG.dt, y), x, xt)
-    _, interp = est._matrices(tuple((j, j) for j in SEG.nodes))
-    np.testing.assert_allclose(est.adaptation_error[:, :3], interp @ (x - y)[:, :3], atol=1e-12)
+    line = _line_fit(np.asarray(SEG.arc_length), (x - y)[:, :3])
+    np.testing.assert_allclose(est.adaptation_error[:, :3], line, atol=1e-12)
     np.testing.assert_allclose(est.adaptation_error[:, 3:], (x - xe)[:, 3:], atol=1e-12)
     assert not np.allclose(est.adaptation_error[:, :3], (x - xe)[:, :3])  # v is filtered (0.2 s)
     est.update(None, x, xt)  # a gap: nothing to learn from
     assert est.adaptation_error is None
+
+
+def _plain_filter(tf_v, tf_u):
+    """The alpha-beta filter alone: memories as set, no bandwidth limit, no noise scaling."""
+    return EstimatorSettings(filter_time_constant=tf_v, curvature_filter_time_constant=tf_u,
+                             bandwidth_memory=0.0, curvature_noise_share=0.0,
+                             filter_noise_share=0.0)
+
+
+TF = np.array([0.5, 0.5, 0.5, 2.0, 2.0, 2.0])  # s, the memories on v and u of the tests below
+
+
+def test_the_filter_answers_a_step_in_the_error_as_a_critically_damped_pair():
+    """The error xbar - x steps from 0 to E after the first sample, the same at every node (the
+    line in s holds it exactly). The estimate's error dynamics over one sample are
+    [[1 - alpha, 1 - alpha], [-beta, 1 - beta]] on (E - e, (E_t - e_t) dt): trace 2 theta,
+    determinant theta^2, a double pole at theta = exp(-dt / T_f). Its k-th power from (E, 0)
+    gives e_k = E (1 - theta^k (1 - k (1 - theta))) and e_t,k = E k theta^(k-1) (1 - theta)^2 /
+    dt."""
+    dt = SEG.dt
+    est = SegmentEstimator(SEG, _plain_filter(TF[0], TF[3]))
+    x, xt = np.zeros((10, 6)), np.zeros((10, 6))
+    x[:, 2] = 1.0
+    step = np.array([0.01, -0.02, 0.03, 5.0, -7.0, 2.0])
+    est.update(_measure(0.0, x), x, xt)
+    theta = np.exp(-dt / TF)
+    for k in range(1, 80):
+        xe, xte = est.update(_measure(k * dt, x - step), x, xt)
+        e = step * (1.0 - theta**k * (1.0 - k * (1.0 - theta)))
+        e_t = step * k * theta ** (k - 1) * (1.0 - theta) ** 2 / dt
+        np.testing.assert_allclose(x - xe, np.broadcast_to(e, x.shape), rtol=1e-9,
+                                   atol=1e-12 * np.abs(step).max(), err_msg=f"sample {k}")
+        np.testing.assert_allclose(xt - xte, np.broadcast_to(e_t, x.shape), rtol=1e-9,
+                                   atol=1e-12 * np.abs(step).max(), err_msg=f"sample {k}")
+
+
+def test_the_filter_follows_a_ramp_in_the_error_without_a_steady_lag():
+    """The error grows at rate r from zero (a constant-rate model's own input): from (0, r dt)
+    the same dynamics give the lag r dt k theta^(k+1) and the rate's shortfall
+    r theta^k (1 + k (1 - theta)), both to zero: no steady-state lag."""
+    dt = SEG.dt
+    est = SegmentEstimator(SEG, _plain_filter(TF[0], TF[3]))
+    x, xt = np.zeros((10, 6)), np.zeros((10, 6))
+    x[:, 2] = 1.0
+    r = np.array([0.02, 0.01, -0.03, 4.0, 1.0, -3.0])  # per s
+    theta = np.exp(-dt / TF)
+    for k in range(0, 400):
+        xe, xte = est.update(_measure(k * dt, x - r * k * dt), x, xt)
+        lag = r * dt * k * theta ** (k + 1)
+        shortfall = r * theta**k * (1.0 + k * (1.0 - theta))
+        np.testing.assert_allclose((x - xe) - r * k * dt, np.broadcast_to(-lag, x.shape),
+                                   atol=1e-9 * np.abs(r).max(), err_msg=f"sample {k}")
+        np.testing.assert_allclose((xt - xte) - r, np.broadcast_to(-shortfall, x.shape),
+                                   atol=1e-9 * np.abs(r).max(), err_msg=f"sample {k}")
+    np.testing.assert_allclose(x - xe, np.broadcast_to(r * k * dt, x.shape), rtol=1e-6)
+    np.testing.assert_allclose(xt - xte, np.broadcast_to(r, x.shape), rtol=1e-6)
 
 
 def test_clean_sensors_are_not_filtered_in_time_and_noisy_ones_are():

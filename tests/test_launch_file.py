@@ -23,7 +23,8 @@ def ament_prefix(monkeypatch):
     """The venv is the install prefix of the pip-installed packages (DESIGN.md 7)."""
     prefix = os.environ.get("AMENT_PREFIX_PATH", "")
     if sys.prefix not in prefix.split(os.pathsep):
-        monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join(p for p in (sys.prefix, prefix) if p))
+        monkeypatch.setenv("AMENT_PREFIX_PATH",
+                           os.pathsep.join(p for p in (sys.prefix, prefix) if p))
 
 
 def _description(**arguments):

@@ -29,7 +29,8 @@ EXECUTABLES = {
 #: console scripts that are not ROS executables (pip: bin/ only; colcon: lib/<pkg> too)
 COMMANDS = {"soft_arm": {"soft-arm": "soft_arm.cli:main"}}
 #: modules that are the ROS side by design (besides every `<pkg>.ros` subpackage)
-ROS_MODULES = {"arm_interface.ros_wire", "soft_arm.conformance", "soft_arm.launcher"}
+ROS_MODULES = {"arm_interface.ros_wire", "soft_arm.conformance", "soft_arm.conformance_harness",
+               "soft_arm.launcher"}
 BIN = Path(sys.executable).parent
 
 

@@ -56,6 +56,17 @@ def test_simulator_waits_for_every_command_it_took_and_the_clock():
     assert cov.holds(3 * DT) and not cov.holds(4 * DT)  # /clock of step 4 not held
 
 
+def test_what_is_missing_is_said_by_segment():
+    cov = Coverage(2)
+    for i in range(3):
+        cov.took(i * DT, [1, 2])
+    cov.update([2 * DT, 2 * DT, 2 * DT, 0], newest_published_ns=3 * DT)
+    assert cov.missing(0) == ""
+    assert cov.missing(2 * DT) == ("segment 2's command held to 0.000000 s, one taken at "
+                                   "0.100000 s")
+    assert cov.missing(3 * DT).startswith("/clock held to 0.200000 s, segment 2's")
+
+
 def test_a_segment_not_heard_is_not_waited_for():
     cov = Coverage(2)
     cov.took(0, [1, 2])

@@ -26,7 +26,8 @@ from arm_interface.ros_wire import pack_command, pack_state, qos_profile  # noqa
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHONPATH = os.pathsep.join(
-    str(ROOT / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller", "reference_gen", "soft_arm")
+    str(ROOT / "src" / p) for p in ("arm_interface", "cosserat_sim", "segment_controller",
+                                    "reference_gen", "soft_arm")
 )
 VENV_PYTHON = ROOT / ".venv" / "bin" / "python"
 PYTHON = str(VENV_PYTHON if VENV_PYTHON.exists() else sys.executable)
@@ -47,11 +48,13 @@ def _reference(scenario, nodes, times):
 
     strain, rate, accel = scenario.evaluate(times, nodes)
     return [SegmentReference(float(t), tuple(nodes), strain[i], rate[i], accel[i],
-                             1.0 / np.linalg.norm(strain[i][:, :3], axis=1)) for i, t in enumerate(times)]
+                             1.0 / np.linalg.norm(strain[i][:, :3], axis=1))
+            for i, t in enumerate(times)]
 
 
 def _write_bag(path: Path) -> dict[tuple[int, int], np.ndarray]:
-    """States near the reference, the law's commands for them; returns (step, segment) -> command."""
+    """States near the reference, the law's commands for them; returns (step, segment) ->
+    command."""
     from cosserat_sim.ros.bag_writer import BagWriter
     from segment_controller.law import DEFAULT_GAINS, GAIN_PRESETS, SegmentController
 
@@ -117,7 +120,8 @@ class _Recorder:
         self.walls: dict[int, list[float]] = {k: [] for k in range(1, 9)}
         self.statuses: list = []
         for k in self.states:
-            self.node.create_subscription(JointState, wire.state_topic(k), lambda m, k=k: self._on_state(k, m),
+            self.node.create_subscription(JointState, wire.state_topic(k),
+                                          lambda m, k=k: self._on_state(k, m),
                                           qos_profile("state", 1000))
         self.node.create_subscription(
             DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
@@ -162,8 +166,11 @@ def test_load_run_reads_complete_steps(tmp_path):
             for k, nd in nodes.items():
                 if (i, k) == (2, 2):
                     continue  # step 2 lacks segment 2: not a complete step
-                bag.write_message(wire.state_topic(k), pack_state(None, 0.1 * i, nd, np.full((2, 6), i), np.zeros((2, 6))), i)
-                bag.write_message(wire.command_topic(k), pack_command(0.1 * i, nd, np.full((2, 6), -i)), i)
+                bag.write_message(wire.state_topic(k),
+                                  pack_state(None, 0.1 * i, nd, np.full((2, 6), i),
+                                             np.zeros((2, 6))), i)
+                bag.write_message(wire.command_topic(k),
+                                  pack_command(0.1 * i, nd, np.full((2, 6), -i)), i)
     run = load_run(str(bag_dir))
     assert run.segments == [1, 2] and run.nodes == {1: (1, 2), 2: (3, 4)}
     assert run.stamps.tolist() == [0, 100_000_000, 300_000_000] and run.dropped_steps == 1
@@ -188,11 +195,14 @@ def test_replay_compares_controller_commands_with_recording(tmp_path, ros_domain
         procs.append(_start(["-m", "reference_gen.ros.reference_node", "--ros-args", *run_args,
                              "-p", f"duration:={N_STEPS * 0.1}"], env, tmp_path / "reference.log"))
         for k in range(1, 9):
-            procs.append(_start(["-m", "segment_controller.ros.controller_node", "--ros-args", *run_args,
-                                 "-p", f"segment:={k}", "-p", "use_sim_time:=true",
-                                 "-r", f"__node:=segment_controller_{k}"], env, tmp_path / f"controller_{k}.log"))
-        replay = _start(["-m", "cosserat_sim.ros.replay_node", "--ros-args", "-p", f"bag:={bag_dir}",
-                         "-p", "command_timeout_s:=5.0", "-p", "startup_timeout_s:=90.0"], env, tmp_path / "replay.log")
+            procs.append(_start(["-m", "segment_controller.ros.controller_node", "--ros-args",
+                                 *run_args, "-p", f"segment:={k}", "-p", "use_sim_time:=true",
+                                 "-r", f"__node:=segment_controller_{k}"],
+                                env, tmp_path / f"controller_{k}.log"))
+        replay = _start(["-m", "cosserat_sim.ros.replay_node", "--ros-args",
+                         "-p", f"bag:={bag_dir}",
+                         "-p", "command_timeout_s:=5.0", "-p", "startup_timeout_s:=90.0"],
+                        env, tmp_path / "replay.log")
         procs.append(replay)
         code = replay.wait(timeout=120)
         time.sleep(0.3)
@@ -200,7 +210,8 @@ def test_replay_compares_controller_commands_with_recording(tmp_path, ros_domain
         _stop(procs)
         recorder.close()
     out = (tmp_path / "replay.log").read_text()
-    logs = "\n".join(f"--- {p.name}\n{p.read_text()[-800:]}" for p in sorted(tmp_path.glob("*.log")))
+    logs = "\n".join(f"--- {p.name}\n{p.read_text()[-800:]}"
+                     for p in sorted(tmp_path.glob("*.log")))
     assert code == 0, logs
 
     # the recorded states, unchanged, in order, each once
@@ -222,7 +233,8 @@ def test_replay_compares_controller_commands_with_recording(tmp_path, ros_domain
                 assert d <= 1e-9 * scale, (i, k, d)
     last = statuses[-1]
     assert "finished" in last.message and int.from_bytes(last.level, "little") == 1  # WARN: differs
-    assert f"{8 * N_STEPS} commands compared" in out and "max |command - recorded| = 0.25" in out, out
+    assert (f"{8 * N_STEPS} commands compared" in out
+            and "max |command - recorded| = 0.25" in out), out
 
 
 def test_replay_passes_conformance(tmp_path, ros_domain_id):
@@ -240,9 +252,12 @@ def test_replay_passes_conformance(tmp_path, ros_domain_id):
             strain = np.tile([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (10, 1)) + 1e-3 * np.sin(0.1 * i)
             for k in range(1, 9):
                 nodes = list(range(10 * k - 9, 10 * k + 1))
-                bag.write_message(wire.state_topic(k), pack_state(None, 0.1 * i, nodes, strain, rate), i)
+                bag.write_message(wire.state_topic(k),
+                                  pack_state(None, 0.1 * i, nodes, strain, rate), i)
     driver = f"{PYTHON} -m cosserat_sim.ros.replay_node --ros-args -p bag:={bag_dir}"
-    report = run_conformance(driver, domain_id=ros_domain_id, steps=12, extra_env={"PYTHONPATH": PYTHONPATH},
+    report = run_conformance(driver, domain_id=ros_domain_id, steps=12,
+                             duration=0.1 * (n_steps - 1),  # the bag's length
+                             extra_env={"PYTHONPATH": PYTHONPATH},
                              log_dir=tmp_path / "driver")
     print(report.table())
     assert report.passed, report.table() + "\n" + report.driver_log
@@ -255,8 +270,10 @@ def test_replay_realtime_paces_at_recorded_rate(tmp_path, ros_domain_id):
     env = dict(os.environ, PYTHONPATH=PYTHONPATH, ROS_DOMAIN_ID=str(ros_domain_id),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     recorder = _Recorder(ros_domain_id)
-    replay = _start(["-m", "cosserat_sim.ros.replay_node", "--ros-args", "-p", f"bag:={tmp_path / 'bag'}",
-                     "-p", "mode:=realtime", "-p", "wait_for_subscribers:=['recorder']"], env, tmp_path / "replay.log")
+    replay = _start(["-m", "cosserat_sim.ros.replay_node", "--ros-args",
+                     "-p", f"bag:={tmp_path / 'bag'}",
+                     "-p", "mode:=realtime", "-p", "wait_for_subscribers:=['recorder']"],
+                    env, tmp_path / "replay.log")
     try:
         code = replay.wait(timeout=60)
         time.sleep(0.3)
@@ -266,9 +283,11 @@ def test_replay_realtime_paces_at_recorded_rate(tmp_path, ros_domain_id):
     out = (tmp_path / "replay.log").read_text()
     assert code == 0, out
     for k in range(1, 9):
-        assert _stamps(recorder.states[k]) == [wire.seconds_to_nanoseconds(i * 0.1) for i in range(N_STEPS)]
+        assert _stamps(recorder.states[k]) == [wire.seconds_to_nanoseconds(i * 0.1)
+                                               for i in range(N_STEPS)]
     period = np.diff(recorder.walls[1])
-    print(f"realtime replay: period mean {period.mean():.4f} s, min {period.min():.4f} s, max {period.max():.4f} s")
+    print(f"realtime replay: period mean {period.mean():.4f} s, min {period.min():.4f} s, "
+          f"max {period.max():.4f} s")
     # paced, not free-running (which delivers the whole bag within milliseconds). Judged on the
     # receiving side, so one sample delivered late and its successor early are the test
     # process's scheduling, not the replay's (a CPU-bound neighbour made one period 0.032 s)

@@ -70,6 +70,7 @@ def test_a_failed_step_is_retried_in_its_own_scheme_first():
         if t > 2.05:
             error = loop.whole_reference(t)[1:, :2] - loop.sim.strains[1:, :2]
             worst = max(worst, float(np.abs(error).max()))
-    print(f"\n[shear E x0.7 to 2.4 s] {retried} retried steps, max |vbar - v| after 2 s {worst:.3f}")
+    print(f"\n[shear E x0.7 to 2.4 s] {retried} retried steps, max |vbar - v| after 2 s "
+          f"{worst:.3f}")
     assert retried >= 1  # the case still exercises the retry
     assert worst < 0.2

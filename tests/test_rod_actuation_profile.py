@@ -72,7 +72,7 @@ def test_linear_twist_field_gives_the_exact_tip_twist():
         twist[profile] = float(np.arctan2(R[1, 0], R[0, 0]))
         np.testing.assert_allclose(sim.strains[1:, 5], torsion_field(arm)(
             arm.arc_length(np.arange(1, arm.n_nodes + 1)))[:, 5], rtol=1e-8)  # nodes exact in all
-    print(f"\n[interval actuation] tip twist / exact: " + ", ".join(
+    print("\n[interval actuation] tip twist / exact: " + ", ".join(
         f"{k} {v / exact - 1:+.2e}" for k, v in twist.items()))
     assert twist["interpolated"] == pytest.approx(exact, rel=1e-8)
     assert abs(twist["active_strain"] / exact - 1.0) > 1e-3  # a staircase of node strains

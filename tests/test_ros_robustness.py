@@ -4,7 +4,8 @@ real DDS between real processes:
 - the recorder stopped (SIGSTOP) for 1 s mid-run: lockstep waits for it and the bag still holds
   every state sample of every segment (the recorder's acknowledgements are the back-pressure);
 - a controller stopped (SIGSTOP) for 0.45 s in real time: it counts its answers to the queued
-  samples late and does not integrate them;
+  samples late and does not integrate them (the node's integral itself, read around each
+  answer, in this process: unchanged on exactly the answers it counts late);
 - the recorder killed mid-run: the run stops with a clear error and a non-zero exit;
 - the launcher killed (SIGKILL): every node of the run exits by itself;
 - the simulator killed: every other node exits by itself (graph watch of the driver);
@@ -254,9 +255,10 @@ def test_killed_recorder_stops_the_run(tmp_path, ros_domain_id):
     assert code != 0, run.text()[-3000:]
     log = (tmp_path / "run" / "logs" / "simulator.log").read_text()
     assert "the recorder (a required node) is gone" in log, log[-2000:]
-    m = re.search(r"stopped_at|progress (\d+)/600", log)
-    assert m
-    done = max(int(x) for x in re.findall(r"progress (\d+)/600", log))
+    # the step the launcher saw last (the simulator may stop before its first progress line)
+    m = re.search(r"\] (\d+)/600 steps, ", run.text())
+    assert m, run.text()[-3000:]
+    done = int(m.group(1))
     print(f"recorder killed at step {killed_at}; the simulator stopped at step {done}")
     assert done < 600
 
@@ -524,3 +526,69 @@ def test_a_second_driver_on_the_domain_is_refused_before_step_0(ros_domain_id):
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert last.startswith("error: 1 other publisher(s) of states on /arm/segment_1/state"), last
     assert "another run on this ROS_DOMAIN_ID" in last
+
+
+def test_a_controller_node_leaves_its_integral_as_it_was_on_each_answer_that_goes_out_late(
+        monkeypatch, ros_domain_id):
+    """The node itself, in this process (no other process, no traffic): a bending reference
+    window and segment 3's states handed to its callbacks, taken up on time for 20 samples and
+    then, after a 0.45 s stall, the ones queued meanwhile all at once; its clock is the test's.
+    The error integral of its law, read before and after every answer, grows by exactly
+    dt (xbar - x) on each sample answered in time and stays as it was on each one its deadline
+    monitor counts late; and the stall makes some late."""
+    rclpy = pytest.importorskip("rclpy")
+    from arm_interface import command_auth
+    from arm_interface.config import load_arm
+    from arm_interface.ros_wire import pack_reference, pack_state
+    from reference_gen.scenarios import get_scenario
+    from segment_controller.ros import controller_node
+
+    arm = load_arm("hydrogel")
+    dt, k = arm.dt, 3
+    nodes = tuple(int(j) for j in arm.segment_nodes(k))
+    scenario = get_scenario("bending", arm)
+    times = np.arange(40) * dt
+    refs = [scenario.reference(t, np.asarray(nodes)) for t in times]
+    window = pack_reference(times, nodes, np.array([r.strain for r in refs]),
+                            np.array([r.strain_rate for r in refs]),
+                            np.array([r.strain_accel for r in refs]))
+    stall_from, stall_s = 20, 0.45
+    wall = [0.0]
+
+    class Clock:  # the node's monotonic clock: when it takes a state up
+        @staticmethod
+        def monotonic() -> float:
+            return wall[0]
+
+    monkeypatch.delenv(command_auth.SEGMENT_KEY_ENV, raising=False)
+    monkeypatch.setattr(controller_node, "time", Clock)
+    rclpy.init(args=["--ros-args", "-p", f"segment:={k}", "-p", f"answer_deadline_s:={dt}"])
+    node = None
+    try:
+        node = controller_node.SegmentControllerNode(f"segment_controller_{k}")
+        node._on_reference(window)
+        assert node.controller.nodes == nodes and node.deadline is not None
+        rng = np.random.default_rng(2)
+        frozen, integrated = [], []
+        for i in range(35):
+            queued = stall_from <= i and times[i] <= times[stall_from] + stall_s
+            wall[0] = 100.0 + (times[stall_from] + stall_s if queued else times[i])
+            x = refs[i].strain - 0.01 * (1.0 + rng.random(refs[i].strain.shape))
+            before, late_before = node.controller.error_integral, node.deadline.late
+            node._on_state(pack_state(None, times[i], nodes, x, np.zeros_like(x)))
+            after = node.controller.error_integral
+            assert node.answered == i + 1
+            if node.deadline.late > late_before:
+                frozen.append(i)
+                np.testing.assert_array_equal(after, before, err_msg=f"sample {i} (late)")
+            else:
+                integrated.append(i)
+                np.testing.assert_allclose(after - before, dt * (refs[i].strain - x),
+                                           rtol=1e-12, atol=1e-15, err_msg=f"sample {i}")
+        assert frozen and frozen[0] == stall_from, frozen
+        assert frozen == list(range(stall_from, frozen[-1] + 1)) and integrated[-1] == 34
+        print(f"\nlate, integral frozen: samples {frozen}")
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.shutdown()

@@ -166,7 +166,8 @@ def test_gap_and_full_sensing_forms():
     assert spans == () and strain.shape == (0, 6) and rate is None
     x, xt = np.random.default_rng(1).normal(size=(2, 3, 6))
     full = pack_state(None, 0.1, (1, 2, 3), x, xt)
-    assert list(pack_measurement(None, 0.1, [(1, 1), (2, 2), (3, 3)], x, xt).name) == list(full.name)
+    assert (list(pack_measurement(None, 0.1, [(1, 1), (2, 2), (3, 3)], x, xt).name)
+            == list(full.name))
     _, spans, got, got_rate = unpack_measurement(full)
     assert spans == ((1, 1), (2, 2), (3, 3))
     np.testing.assert_array_equal(got, x)

@@ -8,7 +8,6 @@ import pytest
 
 from arm_interface.description import ArmDescription, Environment, Material
 from reference_gen.scenarios import (
-    HYDROGEL_LENGTH,
     SCENARIOS,
     SegmentReference,
     arm_reference,

@@ -16,7 +16,8 @@ pytest.importorskip("rclpy")
 
 from soft_arm import system_bench  # noqa: E402
 
-PROCESSES = {"simulator", "reference", "recorder"} | {f"segment_controller_{k}" for k in range(1, 9)}
+PROCESSES = ({"simulator", "reference", "recorder"}
+             | {f"segment_controller_{k}" for k in range(1, 9)})
 
 
 def _number(x) -> bool:
@@ -130,7 +131,8 @@ def test_children_cpu_counts_a_busy_node_child(tmp_path):
         "import time\nend = time.process_time() + 0.4\nwhile time.process_time() < end: pass\n"
         "time.sleep(30)\n")
     (tmp_path / "other.py").write_text("import time\ntime.sleep(30)\n")
-    procs = [subprocess.Popen([sys.executable, "-m", name], cwd=tmp_path) for name in ("recorder_node", "other")]
+    procs = [subprocess.Popen([sys.executable, "-m", name], cwd=tmp_path)
+             for name in ("recorder_node", "other")]
     try:
         deadline = time.monotonic() + 20.0
         seen = {}

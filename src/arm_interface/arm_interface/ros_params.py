@@ -30,7 +30,9 @@ ARM_PARAMETERS: dict[str, object] = {
     "n_nodes": 0,  #: N; 0 = the preset's
     "dt": 0.0,  #: s; 0 = the preset's
     "tip_radius": 0.0,  #: m; 0 = the preset's (the shear scenario's uniform arm: = base_radius)
-    "namespace": "/arm",  #: topic namespace of the wire contract
+    #: topic namespace of the wire contract; "" = the node's own (``-r __ns:=/arm2``), /arm for
+    #: a node in the root namespace; "/" = the root
+    "namespace": "",
 }
 
 
@@ -99,24 +101,38 @@ def arm_from_parameters(p):
         raise
 
 
-def declare_typed(node, name: str, default, expected: str = ""):
+_KINDS = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
+
+
+def has_kind(value, kind: type) -> bool:
+    """Whether ``value`` is of ``kind`` (bool, int, float or str) as a parameter: an integer is
+    a float, a bool is no number."""
+    if kind is bool:
+        return isinstance(value, bool)
+    if kind is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, kind)
+
+
+def declare_typed(node, name: str, default, expected: str = "", tunable: bool = False):
     """Declare parameter ``name`` and return its value, checked against ``default``'s type
     (an integer is accepted for a float parameter: ``-p duration:=10``). ParameterError (one
-    line) otherwise, rather than rclpy's type exception; ``expected`` completes the message."""
+    line) otherwise, rather than rclpy's type exception; ``expected`` completes the message and
+    is the parameter's description (``ros2 param describe``). Read-only (``ros2 param set``
+    refuses it) unless ``tunable``: the node then validates and applies a change itself."""
     from arm_interface.config import ParameterError
     from rcl_interfaces.msg import ParameterDescriptor
 
-    value = node.declare_parameter(name, default,
-                                   ParameterDescriptor(dynamic_typing=True)).value
-    kinds = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
     kind = type(default)
-    ok = (isinstance(value, bool) if kind is bool else
-          isinstance(value, int) and not isinstance(value, bool) if kind is int else
-          isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else
-          isinstance(value, kind))
-    if not ok:
+    description = (expected or _KINDS.get(kind, kind.__name__)) + (
+        "" if tunable else " (read-only: set at start-up)")
+    value = node.declare_parameter(name, default, ParameterDescriptor(
+        dynamic_typing=True, read_only=not tunable, description=description)).value
+    if not has_kind(value, kind):
         shown = "not set" if value is None else f"{value!r} ({type(value).__name__})"
-        raise ParameterError(name, f"expected {expected or kinds.get(kind, kind.__name__)}, "
+        raise ParameterError(name, f"expected {expected or _KINDS.get(kind, kind.__name__)}, "
                                    f"got {shown}")
     return kind(value) if kind in (int, float) else value
 
@@ -127,18 +143,33 @@ def declare_numbers(node, name: str, default: list[float], expected: str = "a li
     from arm_interface.config import ParameterError
     from rcl_interfaces.msg import ParameterDescriptor
 
-    value = node.declare_parameter(name, list(default),
-                                   ParameterDescriptor(dynamic_typing=True)).value
+    value = node.declare_parameter(name, list(default), ParameterDescriptor(
+        dynamic_typing=True, read_only=True,
+        description=f"{expected} (read-only: set at start-up)")).value
     if not isinstance(value, (list, tuple)) or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
         raise ParameterError(name, f"expected {expected}, got {value!r}")
     return [float(v) for v in value]
 
 
+def resolve_namespace(node, declared: str) -> str:
+    """The wire namespace of ``node`` (normalized, "" = the root): ``declared`` when set ("/":
+    the root), else the node's own namespace, so ``-r __ns:=/arm2`` moves its topics too; /arm
+    for a node in the root namespace (``ros2 run`` without ``__ns``)."""
+    from arm_interface import wire
+
+    if declared.strip():
+        return wire.normalize_namespace(declared)
+    own = node.get_namespace()
+    return wire.normalize_namespace(wire.DEFAULT_NAMESPACE if own in ("", "/") else own)
+
+
 def declare_arm_parameters(node) -> ArmParameters:
-    """Declare ARM_PARAMETERS on an rclpy node and return their values (types checked)."""
+    """Declare ARM_PARAMETERS on an rclpy node and return their values (types checked; the
+    namespace resolved, resolve_namespace)."""
     values = {f.name: declare_typed(node, f.name, ARM_PARAMETERS[f.name])
               for f in fields(ArmParameters)}
+    values["namespace"] = resolve_namespace(node, values["namespace"])
     return ArmParameters(**values)
 
 

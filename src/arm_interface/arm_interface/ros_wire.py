@@ -50,8 +50,10 @@ __all__ = [
     "unpack_reference",
 ]
 
-_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
-_DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
+                "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {"volatile": DurabilityPolicy.VOLATILE,
+               "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
 _HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}
 
 
@@ -112,7 +114,8 @@ def duration_ns(msg: Duration) -> int:
 _NAME_LISTS: dict[tuple[tuple[int, ...], tuple[str, ...]], list[str]] = {}
 
 
-def _name_list(nodes: Iterable[int], components: tuple[str, ...]) -> tuple[tuple[int, ...], list[str]]:
+def _name_list(nodes: Iterable[int],
+               components: tuple[str, ...]) -> tuple[tuple[int, ...], list[str]]:
     key_nodes = nodes if type(nodes) is tuple else tuple(int(j) for j in nodes)
     key = (key_nodes, components)
     names = _NAME_LISTS.get(key)
@@ -183,11 +186,13 @@ def unpack_state(msg: JointState) -> tuple[float, tuple[int, ...], np.ndarray, n
     velocity = np.frombuffer(msg.velocity, dtype=np.float64) if len(msg.velocity) else np.empty(0)
     if position.size != 6 * n or velocity.size != 6 * n:
         raise WireError(
-            f"state message has {6 * n} names but {position.size} positions and {velocity.size} velocities"
+            f"state message has {6 * n} names but {position.size} positions and "
+            f"{velocity.size} velocities"
         )
     _check_finite(position, "state position")
     _check_finite(velocity, "state velocity")
-    return time_seconds(msg.header.stamp), nodes, _gather(position, index, n), _gather(velocity, index, n)
+    return (time_seconds(msg.header.stamp), nodes, _gather(position, index, n),
+            _gather(velocity, index, n))
 
 
 def channel_names(spans: Sequence[tuple[int, int]]) -> list[str]:
@@ -354,9 +359,9 @@ def pack_reference(
         _check_finite(a, what)
         return a.reshape(T, 6 * n)
 
-    pos, vel, acc = block(strain, "reference strain"), block(strain_rate, "reference strain_rate"), block(
-        strain_accel, "reference strain_accel"
-    )
+    pos, vel, acc = (block(strain, "reference strain"),
+                     block(strain_rate, "reference strain_rate"),
+                     block(strain_accel, "reference strain_accel"))
     if pos is None:
         raise WireError("reference strain is required")
     msg = JointTrajectory()
@@ -402,8 +407,10 @@ def unpack_reference(
         if lengths == {0} and not required:
             return None
         if lengths != {m}:
-            raise WireError(f"reference {attr} lengths {sorted(lengths)} do not match {m} joint names")
-        flat = np.frombuffer(b"".join(getattr(p, attr).tobytes() for p in msg.points), dtype=np.float64)
+            raise WireError(f"reference {attr} lengths {sorted(lengths)} do not match "
+                            f"{m} joint names")
+        flat = np.frombuffer(b"".join(getattr(p, attr).tobytes() for p in msg.points),
+                             dtype=np.float64)
         flat = flat.reshape(T, m)
         _check_finite(flat, f"reference {attr}")
         if index is None:
@@ -411,7 +418,8 @@ def unpack_reference(
         return flat[:, index]
 
     times = t_ns / 1e9
-    return times, nodes, field("positions", True), field("velocities", False), field("accelerations", False)
+    return (times, nodes, field("positions", True), field("velocities", False),
+            field("accelerations", False))
 
 
 # ---- signed diagnostics (arm_interface.command_auth, the run's documents) ----------------------

@@ -59,7 +59,8 @@ GOAL_STATUS_SUFFIX = "/goal_status"
 
 
 class WireError(ValueError):
-    """A message or name list that violates the wire contract (names, lengths, non-finite values)."""
+    """A message or name list that violates the wire contract (names, lengths, non-finite
+    values)."""
 
 
 # ---- topic names ------------------------------------------------------------------------------
@@ -136,7 +137,8 @@ def segment_topics(n_segments: int, ns: str = DEFAULT_NAMESPACE) -> dict[str, st
     return topics
 
 
-_SEGMENT_TOPIC = re.compile(r"^(?P<ns>.*)/segment_(?P<k>[1-9][0-9]*)/(?P<kind>state|command|reference)$")
+_SEGMENT_TOPIC = re.compile(
+    r"^(?P<ns>.*)/segment_(?P<k>[1-9][0-9]*)/(?P<kind>state|command|reference)$")
 
 
 def parse_segment_topic(topic: str) -> tuple[str, int, str] | None:
@@ -203,7 +205,8 @@ def parse_names(
         m = _NAME.match(name)
         if m is None or m.group(2) not in comps:
             raise WireError(
-                f"unknown joint name {name!r}: expected '<node>/<component>' with component in {comps}"
+                f"unknown joint name {name!r}: expected '<node>/<component>' with component in "
+                f"{comps}"
             )
         if name in seen:
             raise WireError(f"duplicate joint name {name!r}")
@@ -228,7 +231,8 @@ def parse_names(
 
 
 @lru_cache(maxsize=512)
-def _layout(names: tuple[str, ...], components: tuple[str, ...]) -> tuple[tuple[int, ...], np.ndarray | None]:
+def _layout(names: tuple[str, ...],
+            components: tuple[str, ...]) -> tuple[tuple[int, ...], np.ndarray | None]:
     parsed = parse_names(names, components)
     nodes_t = tuple(dict.fromkeys(j for j, _ in parsed))
     if names == _names(nodes_t, components):
@@ -242,7 +246,8 @@ def _layout(names: tuple[str, ...], components: tuple[str, ...]) -> tuple[tuple[
     return nodes_t, index
 
 
-def name_layout(names: Sequence[str], components: Sequence[str] = STRAIN_COMPONENTS) -> tuple[tuple[int, ...], np.ndarray | None]:
+def name_layout(names: Sequence[str], components: Sequence[str] = STRAIN_COMPONENTS
+                ) -> tuple[tuple[int, ...], np.ndarray | None]:
     """Nodes (in order of first appearance) and the gather index for a flat value array.
 
     Returns ``(nodes, index)``: ``values[index]`` is the ``(n, 6)`` array in component order, or
@@ -259,6 +264,11 @@ class QosSpec:
     durability: str  #: "volatile" | "transient_local"
     history: str  #: "keep_last" | "keep_all"
     depth: int
+    #: "system_default" | "automatic"; with "automatic" a reader demands a writer lease of at
+    #: most ``lease_s`` (s). ros_wire.qos_profile does not apply these two: the leased profiles
+    #: are built by arm_interface.ros_params.leased_qos / driver_alive_qos.
+    liveliness: str = "system_default"
+    lease_s: float = 0.0
 
 
 #: Per-step traffic: reliable (lockstep must not lose a sample), volatile (a late joiner does not
@@ -285,6 +295,29 @@ GOAL_QOS = QosSpec("reliable", "volatile", "keep_last", 10)
 #: late still sees the last ten.
 GOAL_STATUS_QOS = QosSpec("reliable", "transient_local", "keep_last", 10)
 
+#: Documents published once at start-up (``<ns>/description``, ``<ns>/scenario``): latched, so a
+#: recorder or report that joins later still gets them.
+DOCUMENT_QOS = QosSpec("reliable", "transient_local", "keep_last", 1)
+#: The driver's heartbeat and the recorder's acknowledgements: AUTOMATIC liveliness with a 1 s
+#: lease, so a writer whose process died lapses within the lease (the graph forgets a crashed
+#: participant only after ~20 s). Every reader demands this lease: a writer without one (the
+#: default QoS) is incompatible and none of its messages is delivered.
+LEASE_S = 1.0
+DRIVER_ALIVE_QOS = QosSpec("reliable", "volatile", "keep_last", 1, "automatic", LEASE_S)
+RECORDER_ACK_QOS = QosSpec("reliable", "volatile", "keep_last", 10, "automatic", LEASE_S)
+#: topics under the namespace: the driver's heartbeat (std_msgs/Empty), the recorder's
+#: acknowledgements (std_msgs/Int64) and what it holds (std_msgs/Int64MultiArray), the arm's
+#: description (std_msgs/String, JSON)
+DRIVER_ALIVE_SUFFIX = "/driver/alive"
+RECORDER_ACK_SUFFIX = "/recorder/ack"
+RECORDER_HELD_SUFFIX = "/recorder/held"
+DESCRIPTION_SUFFIX = "/description"
+SCENARIO_SUFFIX = "/scenario"
+#: wall-clock period of the heartbeat (s), and how long its readers wait for one before they
+#: take the driver for gone (s)
+DRIVER_HEARTBEAT_PERIOD_S = 0.25
+DRIVER_HEARTBEAT_TIMEOUT_S = 3.0
+
 QOS: dict[str, QosSpec] = {
     "state": STATE_QOS,
     "command": COMMAND_QOS,
@@ -296,6 +329,19 @@ QOS: dict[str, QosSpec] = {
     "goal": GOAL_QOS,
     "goal_path": GOAL_QOS,
     "goal_status": GOAL_STATUS_QOS,
+}
+
+
+#: Every topic of the driver contract (docs/hardware_driver.md section 1) -> its QoS. The
+#: leased kinds are not in QOS: ros_wire.qos_profile would drop their lease.
+CONTRACT_QOS: dict[str, QosSpec] = {
+    **{kind: QOS[kind] for kind in ("state", "command", "reference", "clock", "diagnostics",
+                                    "markers", "backbone")},
+    "description": DOCUMENT_QOS,
+    "scenario": DOCUMENT_QOS,
+    "driver_alive": DRIVER_ALIVE_QOS,
+    "recorder_ack": RECORDER_ACK_QOS,
+    "recorder_held": RECORDER_ACK_QOS,
 }
 
 

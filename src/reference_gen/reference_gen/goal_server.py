@@ -55,7 +55,8 @@ class GoalRequest:
 
     def target(self) -> dict:
         """The goal as JSON (SI units)."""
-        return {"frame_id": self.frame_id, "position_m": None if self.position is None else [float(x) for x in self.position],
+        return {"frame_id": self.frame_id,
+                "position_m": None if self.position is None else [float(x) for x in self.position],
                 "orientation_xyzw": (None if self.orientation_xyzw is None else
                                      [float(x) for x in self.orientation_xyzw]),
                 "points_m": (None if self.points is None else
@@ -291,7 +292,8 @@ class GoalServer:
                     f"{err * 1e3:.3f} mm" + (f" / {ang:.3f} deg" if ang is not None else ""))
             out.append(self._status(self._base(a), ABORTED, (
                 f"{what} to the goal between the move's end and t = {a.deadline:.3f} s "
-                f"(tolerance {self.tolerance_m * 1e3:.3f} mm, {self.settings.tolerance_deg:g} deg)"),
+                f"(tolerance {self.tolerance_m * 1e3:.3f} mm, "
+                f"{self.settings.tolerance_deg:g} deg)"),
                 position_error_m=err, orientation_error_deg=ang, judged_by="measured_tip",
                 t=float(t)))
         return out

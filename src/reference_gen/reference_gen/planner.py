@@ -140,7 +140,7 @@ class StrainPlanner:
         self.arm = arm
         self.settings = settings
         self.free = FREE_COMPONENTS[settings.free]
-        n, c = arm.n_segments, len(self.free)
+        n = arm.n_segments
         self.lengths = np.diff(kin.segment_bounds(arm))
         #: column index into the (6, 6 n) Jacobian of each unknown, segment-major
         self.columns = (6 * np.arange(n)[:, None] + np.array(self.free)[None, :]).ravel()

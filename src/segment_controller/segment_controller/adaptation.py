@@ -16,13 +16,13 @@ the step, which on a slow reference runs away) and takes a normalized least-mean
 
     theta[c] += (dt / T_a) sum_n eps[n,c] phi[n,c] / (<sum_n phi[n,c]^2> + k <sum_n eps[n,c]^2>)
 
-with <.> fading means over T_a. A fast reference shortens T_a (REFERENCE_RADIANS): measured on
-the shear scenario (22 rad/s, E x1.3), T_a = 8 s left vx at 9.1 % and 0.5 s at 0.56 %, while on
-the slow ones (0.05 rad/s) 2 s ran away. Where phi explains the error this removes the share dt/T_a of
-the scale error per sample; where it does not (the arm at rest, gravity's sag before the integral
+with <.> fading means over T_a. A fast reference shortens T_a (REFERENCE_RADIANS): measured on the
+shear scenario (22 rad/s, E x1.3), T_a = 8 s left vx at 9.1 % and 0.5 s at 0.56 %, while on the slow
+ones (0.05 rad/s) 2 s ran away. Where phi explains the error this removes the share dt/T_a of the
+scale error per sample; where it does not (the arm at rest, gravity's sag before the integral
 removes it, sensor noise) the k <eps^2> term keeps the step small. Means, not instantaneous sums,
-normalize the step: phi crosses zero with the reference, and a step normalized by its own size
-there jumps. theta is kept within THETA_BOUNDS; the law feeds forward (1 + theta) K w.
+normalize the step: phi crosses zero with the reference, and a step normalized by its own size there
+jumps. theta is kept within THETA_BOUNDS; the law feeds forward (1 + theta) K w.
 
 One scale per component for K and B together (E enters both): a separate damping scale was
 measured and not kept (with REFERENCE_RADIANS = 10: shear tau x2 6.3 % against 4.9 %, shear
@@ -40,11 +40,9 @@ ERROR_WEIGHT = 1.0
 THETA_BOUNDS = (-0.75, 3.0)
 #: a fast reference brings the information of many cycles per second: the adaptation time is
 #: shortened to T_a / (1 + omega T_a / REFERENCE_RADIANS), omega (rad/s) the demand's own
-#: frequency, so that it spans at least about this many radians of the reference (0.8 periods).
-#: Measured on shear (robustness table, the adaptation on the filtered error): 10 rad left tau
-#: x2 at 4.9 % and all_at_once at 3.9 %, 5 rad 3.0 % and 3.2 %, 3 rad 2.6 % and 3.1 %, 2 rad
-#: 2.6 % and 3.1 % but noise_1pct 1.02 % (5 rad: 0.95 %). 2 rad once looked unstable (noise_1pct
-#: 6.4 %, solver failures): that was the simulator's sub-step retry, since fixed
+#: frequency, so that it spans at least about this many radians of the reference (0.8 periods):
+#: fewer radians adapt faster on a mismatched plant but let more noise in (the choice is
+#: measured in docs/robustness.md, "Design constants")
 REFERENCE_RADIANS = 5.0
 #: memory (s) of the running estimate of omega^2 = <sum_n w_t^2> / <sum_n w^2>
 OMEGA_MEMORY_S = 1.0

@@ -75,7 +75,7 @@ class EstimatorSettings:
     #: until the rod solver failed, docs/robustness.md); for the slow scenarios (omega T_f ~ 0.1)
     #: it changes nothing. The memory on v is not: the adaptive feedforward, which corrects v in
     #: shear, learns from the unfiltered error there (:attr:`SegmentEstimator.adaptation_error`),
-    #: and the feedback gains from the filtered one (shear all_at_once 3.21 -> 1.87 %)
+    #: and the feedback gains from the filtered one
     bandwidth_memory: float = 20.0
     #: project the error at the nodes onto a polynomial in s of this many terms within the
     #: segment (2: a line; 0: off): sensor noise is independent per node, the error is smooth
@@ -328,8 +328,7 @@ class SegmentEstimator:
                                                  share if filtered else None)
         if filtered and self._noise[6] > 0.0 and self._unprojected is not interp:
             # the projection along s by as much as the noise asks (before any noise is
-            # measured: fully, as the first samples' raw noise lingers: torsion noise_3pct
-            # 0.53 -> 2.19 % when the first two went in unprojected)
+            # measured: fully, as the first samples' raw noise would linger in the filters)
             weight = filter_strengths(share, settings.filter_noise_share)
             z = weight * z + (1.0 - weight) * (self._unprojected @ channel_error)
         return z

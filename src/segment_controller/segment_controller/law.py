@@ -76,8 +76,7 @@ TIMINGS: tuple[str, ...] = ("sampled", "implicit")
 REFERENCE_RATES: tuple[str, ...] = ("bdf", "analytic")
 #: how command() does the bare law's arithmetic: "python" (numpy) or "compiled"
 #: (segment_controller.law_kernel: the same floats in one call instead of about 30 numpy calls;
-#: built ahead of time it loads without numba, just in time it costs numba's import, about
-#: 0.85 CPU s once)
+#: built ahead of time it loads without numba, just in time it costs numba's import once)
 LAW_BACKENDS: tuple[str, ...] = ("python", "compiled")
 UNDEFORMED_STRAIN = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
@@ -359,6 +358,22 @@ class SegmentController:
         self._matrices_cache = None
         if self._adaptation is not None:
             self._adaptation.set_loop(self._gain_p, self._gains.integral * g)
+        if self._kernel is not None:
+            self._refresh_kernel_gains()
+
+    def set_gains(self, gains: ControlGains) -> None:
+        """Use ``gains`` from the next command on (a live retune); the feedback scale, the
+        integral's held value and the reference history stay."""
+        if not isinstance(gains, ControlGains):
+            raise TypeError(f"gains must be ControlGains, got {type(gains).__name__}")
+        self._gains = gains
+        g = self._feedback_scale
+        self._gain_p, self._gain_v = gains.proportional * g, gains.derivative * g
+        self._gain_km, self._gain_i = gains.acceleration, gains.integral
+        self._has_acceleration_gain = bool(self._gain_km.any())
+        self._matrices_cache = None
+        if self._adaptation is not None:
+            self._adaptation.set_loop(self._gain_p, gains.integral * g)
         if self._kernel is not None:
             self._refresh_kernel_gains()
 

@@ -145,6 +145,7 @@ def _nodes(context):
              name=f"segment_controller_{k}", namespace=NAMESPACE, output="screen",
              additional_env=keys.get(f"segment_controller_{k}"),
              parameters=[params, {**shared, "segment": k, "gains": gains, **deadline,
+                                  "command_readers": 2,  # the driver and the recorder
                                   "use_sim_time": False}])  # keyed on state stamps
         for k in range(1, N_SEGMENTS + 1)
     ]

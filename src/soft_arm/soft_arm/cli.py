@@ -34,7 +34,8 @@ COMMANDS: dict[str, Command] = {
     "conformance": Command("soft_arm.conformance", "main",
                            "check an arm or driver against the wire contract"),
     "robustness": Command("soft_arm.robustness", "main", "tracking with real sensors/actuators"),
-    "reach": Command("soft_arm.reach", "main", "reach benchmark: random tip-pose goals, in-process"),
+    "reach": Command("soft_arm.reach", "main",
+                     "reach benchmark: random tip-pose goals, in-process"),
     "goal": Command("soft_arm.goal_cli", "main", "send one goal to a running `launch goal`"),
 }
 

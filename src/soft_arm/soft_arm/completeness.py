@@ -55,7 +55,8 @@ def _missing(have: set[int], expected: range) -> tuple[int, int | None]:
     return len(missing), (missing[0] if missing else None)
 
 
-def check(series: BagSeries, bag: str = "", namespace: str = wire.DEFAULT_NAMESPACE) -> Completeness:
+def check(series: BagSeries, bag: str = "",
+          namespace: str = wire.DEFAULT_NAMESPACE) -> Completeness:
     """What the bag lacks. ``complete`` is True only when nothing below is a problem."""
     problems: list[str] = []
     details: dict = {"truncated": series.truncated or None, "metadata_yaml": series.has_metadata,
@@ -112,4 +113,5 @@ def summary(problems: list[str], limit: int = 4) -> str:
     """The problems on one line: the first ``limit`` of them and how many more."""
     shown = "; ".join(problems[:limit])
     more = len(problems) - limit
-    return shown + (f"; and {more} more (see --allow-incomplete's metrics.json)" if more > 0 else "")
+    return shown + (f"; and {more} more (see --allow-incomplete's metrics.json)" if more > 0
+                    else "")

@@ -19,24 +19,54 @@ import numpy as np
 
 from arm_interface import wire
 
+from .conformance_contract import (
+    AUTH_SEGMENT,
+    AUTH_STEP,
+    auth_result,
+    backpressure_result,
+    layout_result,
+)
+
 CHECKS: tuple[tuple[str, str], ...] = (
     ("driver_starts", "the driver advertises every segment's state topic"),
     ("state_topics", "state topics: sensor_msgs/JointState, reliable, volatile"),
     ("command_topics", "the driver subscribes to every command topic (JointState, QoS-compatible)"),
-    ("waits_for_subscribers", "no state lost before the controllers and the recorder match: first stamp 0"),
-    ("joint_names", "per channel '<j>/c' or '<first>-<last>/c', c = vx vy vz ux uy uz in order; channels "
-                    "in node order within the segment (full or sparse sensing), or none (a gap)"),
+    ("heartbeat", "<ns>/driver/alive: std_msgs/Empty every 0.25 s on the readers' QoS (automatic "
+                  "liveliness, lease 1 s), never 3 s without one"),
+    ("waits_for_subscribers", "the launcher's wait_for_subscribers: no state before the "
+                              "controllers and the recorder match (first stamp 0), step 0 once "
+                              "they have"),
+    ("joint_names", "per channel '<j>/c' or '<first>-<last>/c', c = vx vy vz ux uy uz in order; "
+                    "channels in node order within the segment (full or sparse sensing), or none "
+                    "(a gap)"),
+    ("controller_layout", "the layout the controllers take: with estimator:=false (the default) "
+                          "every node of the segment with strains and rates"),
     ("stamps", "stamps 0, dt, 2 dt, ... on every segment, no gap, no repeat"),
     ("values_finite", "position: one per name, velocity: one per name or empty (no rates); finite"),
     ("states_tagged", "given the run key (SOFT_ARM_RUN_KEY): every state's header.frame_id is its "
                       "segment's tag (docs/hardware_driver.md section 12)"),
-    ("clock", "/clock published, non-decreasing, consistent with the state stamps"),
-    ("lockstep", "the next state never comes before every segment answered (one answer 0.3 s late)"),
-    ("bad_commands_survive", "NaN / wrong length / unknown names / stale stamp: the driver keeps stepping"),
+    ("commands_authenticated", "given the run key: a command with another segment's tag is no "
+                               "answer"),
+    ("clock", "/clock (optional) non-decreasing and consistent with the state stamps"),
+    ("lockstep",
+     "the next state never comes before every segment answered (one answer 0.3 s late)"),
+    ("recorder_backpressure", "lockstep waits for the recorder: no sample i before i - 2 is "
+                              "acknowledged on <ns>/recorder/ack (the suite's recorder stalls "
+                              "2 s)"),
+    ("bad_commands_survive",
+     "NaN / wrong length / unknown names / stale stamp: the driver keeps stepping"),
     ("bad_commands_counted", "the rejected commands are counted on /diagnostics"),
-    ("failed_segment", "a segment that stops answering: bounded wait, then the driver keeps stepping"),
-    ("failed_segment_reported", "the silent segment is reported failed on /diagnostics (level WARN)"),
-    ("diagnostics", "/diagnostics: a driver status with step, failed_segments, command_timeouts, rejected_commands"),
+    ("failed_segment",
+     "a segment that stops answering: bounded wait, then the driver keeps stepping"),
+    ("failed_segment_reported",
+     "the silent segment is reported failed on /diagnostics (level WARN)"),
+    ("diagnostics",
+     "/diagnostics: a driver status with step, failed_segments, command_timeouts, "
+     "rejected_commands"),
+    ("description", "<ns>/description: latched JSON with the run's n_steps, dt, n_segments (signed "
+                    "given the run key): what soft-arm launch judges the bag by"),
+    ("realtime", "mode:=realtime (with --realtime): one sample per dt of wall time, a silent "
+                 "segment not waited for"),
     ("shutdown", "the driver is still running at the end and exits within 10 s of SIGINT"),
 )
 
@@ -46,7 +76,8 @@ SILENT_SEGMENT = 3
 BAD_SEGMENTS = (1, 2)
 BAD_KINDS = ("nan", "wrong_length", "unknown_names", "stale")
 STAMP_TOLERANCE_NS = 1000  #: 1 us: stamps are integer ns of i * dt
-CLOCK_SETTLE_S = 2.0  #: how long a /clock published before the newest state may still be on its way, s
+#: how long a /clock published before the newest state may still be on its way, s
+CLOCK_SETTLE_S = 2.0
 
 
 def settled_snapshot(h, settle_s: float = CLOCK_SETTLE_S) -> tuple[dict, list, dict, dict]:
@@ -75,6 +106,8 @@ class CheckResult:
     name: str
     passed: bool
     reason: str
+    #: passed, with something a run may need to know (e.g. no /clock: use_sim_time must be off)
+    warning: bool = False
 
 
 @dataclass
@@ -106,9 +139,11 @@ class ConformanceReport:
     def table(self) -> str:
         width = max(len(n) for n, _ in CHECKS)
         lines = [f"conformance of: {self.driver}  (arm {self.arm}, {self.steps_seen} steps, "
-                 f"{self.wall_time_s:.1f} s)", f"{'check':<{width}}  result  reason", "-" * (width + 60)]
+                 f"{self.wall_time_s:.1f} s)", f"{'check':<{width}}  result  reason",
+                 "-" * (width + 60)]
         for c in self.checks:
-            lines.append(f"{c.name:<{width}}  {'PASS' if c.passed else 'FAIL':<6}  {c.reason}")
+            result = ("WARN" if c.warning else "PASS") if c.passed else "FAIL"
+            lines.append(f"{c.name:<{width}}  {result:<6}  {c.reason}")
         n_fail = len(self.failed)
         lines.append(f"{len(self.checks) - n_fail}/{len(self.checks)} checks passed")
         return "\n".join(lines)
@@ -143,11 +178,13 @@ def reported_failed(h) -> str | None:
         items = [st for _, arr in h.diagnostics for st in arr.status]
     for st in items:
         v = {kv.key: kv.value for kv in st.values}
-        if pat.search(st.name) and _level(st) >= 1 and str(v.get("failed", "")).lower() in ("true", "1"):
+        if (pat.search(st.name) and _level(st) >= 1
+                and str(v.get("failed", "")).lower() in ("true", "1")):
             return f"{st.name!r} level {_level(st)}: failed={v['failed']!r}"
     for _, st, v in driver_statuses(h):
         if _level(st) >= 1 and SILENT_SEGMENT in _segment_list(v.get("failed_segments", "")):
-            return (f"{st.name!r} level {_level(st)}: failed_segments={v.get('failed_segments', '')!r}, "
+            return (f"{st.name!r} level {_level(st)}: "
+                    f"failed_segments={v.get('failed_segments', '')!r}, "
                     f"command_timeouts={v.get('command_timeouts', '')!r}")
     return None
 
@@ -184,14 +221,18 @@ def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok
     first = {k: (v[0].stamp if v else None) for k, v in states.items()}
     lost = {k: s for k, s in first.items() if s != 0}
     rec_lost = {k: recorder_first.get(k) for k in h.segments if recorder_first.get(k) != 0}
-    if lost:
+    if getattr(h, "first_state_problem", ""):
+        results["waits_for_subscribers"] = (False, h.first_state_problem)
+    elif lost:
         results["waits_for_subscribers"] = (False, "first state stamps (ns) not 0: " + ", ".join(
             f"segment {k}: {s}" for k, s in list(lost.items())[:4]))
     elif rec_lost:
-        results["waits_for_subscribers"] = (False, "the recorder (matched last) missed the first states: " + ", ".join(
-            f"segment {k}: first {s}" for k, s in list(rec_lost.items())[:4]))
+        results["waits_for_subscribers"] = (
+            False, "the recorder (matched last) missed the first states: " + ", ".join(
+                f"segment {k}: first {s}" for k, s in list(rec_lost.items())[:4]))
     else:
-        results["waits_for_subscribers"] = (True, "every controller and the recorder got the state at t = 0")
+        results["waits_for_subscribers"] = (
+            True, "every controller and the recorder got the state at t = 0")
 
     # joint_names, values_finite, states_tagged
     _check_names_and_values(h, states, results)
@@ -209,14 +250,17 @@ def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok
         off = np.flatnonzero(np.abs(st - expect) > STAMP_TOLERANCE_NS)
         if off.size:
             i = off[0]
-            bad.append(f"segment {k}: state #{i} stamped {st[i] / 1e9:.9f} s, expected {expect[i] / 1e9:.9f} s")
+            bad.append(f"segment {k}: state #{i} stamped {st[i] / 1e9:.9f} s, expected "
+                       f"{expect[i] / 1e9:.9f} s")
     if not nominal_ok:
         bad.append(f"stepping stopped before step {steps - 1} (received up to step {h.max_step()})")
-    results["stamps"] = (not bad, "; ".join(bad[:3]) or f"consecutive multiples of dt = {desc.dt:g} s")
+    results["stamps"] = (not bad,
+                         "; ".join(bad[:3]) or f"consecutive multiples of dt = {desc.dt:g} s")
 
     # clock
     if not clock:
-        results["clock"] = (False, "no /clock message")
+        results["clock"] = (True, "none published: every node must run with use_sim_time:=false "
+                                  "(soft-arm launch's do; optional, section 4)", True)
     else:
         c = np.array(clock, dtype=np.int64)
         stamps = sorted({s.stamp for v in states.values() for s in v})
@@ -230,23 +274,28 @@ def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok
                 far.append(t)
         if decreasing.size:
             i = decreasing[0]
-            results["clock"] = (False, f"/clock went back from {c[i] / 1e9:g} to {c[i + 1] / 1e9:g} s")
+            results["clock"] = (False,
+                                f"/clock went back from {c[i] / 1e9:g} to {c[i + 1] / 1e9:g} s")
         elif far:
-            results["clock"] = (False, f"{len(far)} state stamps (first {far[0] / 1e9:g} s) have no /clock "
-                                       f"value within dt/2")
+            results["clock"] = (False, f"{len(far)} state stamps (first {far[0] / 1e9:g} s) have "
+                                       f"no /clock value within dt/2")
         else:
             results["clock"] = (True, f"{c.size} /clock messages cover every state stamp")
 
     # lockstep: state i+1 (any segment) after the last answer to state i (all segments answered)
     violations, checked = [], 0
+    keyed = getattr(h, "keys", None) is not None
     for i in range(0, steps - 1):
+        if keyed and i == AUTH_STEP:
+            continue  # the forged command's step: commands_authenticated judges it
         answers = [sent.get((i, k)) for k in h.segments]
         nxt = [s.wall for v in states.values() for s in v if round(s.stamp / dt_ns) == i + 1]
         if None in answers or not nxt:
             continue
         checked += 1
         if min(nxt) < max(answers):
-            violations.append(f"step {i + 1} came {1e3 * (max(answers) - min(nxt)):.0f} ms before the last answer to step {i}")
+            violations.append(f"step {i + 1} came {1e3 * (max(answers) - min(nxt)):.0f} ms "
+                              f"before the last answer to step {i}")
     if checked == 0:
         results["lockstep"] = (False, "no complete step observed")
     else:
@@ -254,44 +303,64 @@ def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok
         if violations:
             results["lockstep"] = (False, "; ".join(violations[:2]))
         elif delayed is None:
-            results["lockstep"] = (False, f"step {DELAY_STEP} never seen: its late answer could not be tested")
+            results["lockstep"] = (False, f"step {DELAY_STEP} never seen: its late answer could "
+                                          "not be tested")
         else:
-            results["lockstep"] = (True, f"{checked} steps waited for all answers (incl. one {DELAY_S:g} s late)")
+            results["lockstep"] = (True, f"{checked} steps waited for all answers "
+                                         f"(incl. one {DELAY_S:g} s late)")
 
     # bad commands
     bad_step = steps // 2
     got_after = h.max_step() > bad_step
     if got_after and (alive or silent_ok):
-        results["bad_commands_survive"] = (True, f"kept stepping after {len(BAD_KINDS)} bad commands at step {bad_step}")
+        results["bad_commands_survive"] = (True, f"kept stepping after {len(BAD_KINDS)} bad "
+                                                 f"commands at step {bad_step}")
     else:
-        results["bad_commands_survive"] = (False, f"no state after step {bad_step} (driver "
-                                                  f"{'alive' if alive else f'exited, code {proc.returncode}'})")
+        results["bad_commands_survive"] = (
+            False, f"no state after step {bad_step} (driver "
+                   f"{'alive' if alive else f'exited, code {proc.returncode}'})")
     rej, late = rejections(h)
     n_bad = len(BAD_SEGMENTS)
     results["bad_commands_counted"] = (
         rej >= 3 * n_bad and rej + late >= 4 * n_bad,
-        f"rejected_commands = {rej:g}, late_commands = {late:g} (sent {3 * n_bad} malformed: NaN/Inf, "
-        f"wrong length, unknown names; {n_bad} stale, counted in either)")
+        f"rejected_commands = {rej:g}, late_commands = {late:g} (sent {3 * n_bad} malformed: "
+        f"NaN/Inf, wrong length, unknown names; {n_bad} stale, counted in either)")
 
     # failed segment: kept stepping, and waited (bounded) before doing so
     others = [k for k in h.segments if k != SILENT_SEGMENT]
     ref = states[others[0]]
     walls = {round(s.stamp / dt_ns): s.wall for s in ref}
     if not silent_ok:
-        results["failed_segment"] = (False, f"after segment {SILENT_SEGMENT} went silent at step {steps} the driver "
-                                            f"reached step {h.max_step(others)}, not {steps + extra}")
+        results["failed_segment"] = (False, f"after segment {SILENT_SEGMENT} went silent at step "
+                                            f"{steps} the driver reached step "
+                                            f"{h.max_step(others)}, not {steps + extra}")
     elif steps in walls and steps + 1 in walls:
         gap = walls[steps + 1] - walls[steps]
         ok = gap >= 0.5 * command_timeout
-        results["failed_segment"] = (ok, f"waited {gap:.2f} s (timeout {command_timeout:g} s) at step {steps}, "
+        results["failed_segment"] = (ok, f"waited {gap:.2f} s (timeout {command_timeout:g} s) "
+                                         f"at step {steps}, "
                                          f"then stepped on to {h.max_step(others)}"
                                      + ("" if ok else ": it did not wait for the missing answer"))
     else:
         results["failed_segment"] = (False, f"steps {steps}, {steps + 1} not both seen")
     reported = reported_failed(h)
     results["failed_segment_reported"] = (
-        reported is not None, reported or f"no status with level >= WARN listing segment {SILENT_SEGMENT} in "
-                                          f"failed_segments (or a segment_{SILENT_SEGMENT} status with failed=true)")
+        reported is not None,
+        reported or f"no status with level >= WARN listing segment {SILENT_SEGMENT} in "
+                    f"failed_segments (or a segment_{SILENT_SEGMENT} status with failed=true)")
+
+    # what a run needs beyond the steps (soft_arm.conformance_contract)
+    # judged on the states with section 2's names: a malformed one fails joint_names alone
+    named = {k: [s for s in v if not state_layout_problem(s.names, h.nodes[k])]
+             for k, v in states.items()}
+    results["controller_layout"] = layout_result(named, getattr(h, "estimator", False),
+                                                 any(states.values()))
+    results["commands_authenticated"] = auth_result(
+        keyed, getattr(h, "forged_sent", None), sent.get((AUTH_STEP, AUTH_SEGMENT)), states, dt_ns)
+    with h.lock:
+        stall = dict(getattr(h, "stall", {}))
+    results["recorder_backpressure"] = backpressure_result(
+        stall, states, dt_ns, getattr(h, "stall_ns", -1), h.max_step())
 
     # diagnostics
     with h.lock:
@@ -301,9 +370,28 @@ def evaluate(h, proc, desc, steps, extra, command_timeout, nominal_ok, silent_ok
     results["diagnostics"] = (
         bool(statuses) and not missing,
         f"{n_diag} DiagnosticArray messages, {len(statuses)} driver statuses"
-        + (f"; keys missing: {missing}" if missing else "") if n_diag else "no /diagnostics message")
+        + (f"; keys missing: {missing}" if missing else "") if n_diag
+        else "no /diagnostics message")
+    if lost:
+        _not_judged(results)
 
 
+#: the checks that follow the suite's schedule from step 0 (late answers, bad commands, the
+#: stall, the silent segment at given steps): meaningless once the driver stepped before its
+#: subscribers matched
+SCHEDULED = ("commands_authenticated", "clock", "lockstep", "recorder_backpressure",
+             "bad_commands_survive", "bad_commands_counted", "failed_segment",
+             "failed_segment_reported")
+
+
+def _not_judged(results: dict) -> None:
+    """A driver that did not wait for its subscribers fails waits_for_subscribers alone: the
+    scheduled checks it failed were not run as designed, and say so (a WARN, not a FAIL)."""
+    for name in SCHEDULED:
+        if name in results and not results[name][0]:
+            results[name] = (True, "not judged: the driver stepped before its subscribers "
+                                   "matched (waits_for_subscribers), so the suite's schedule "
+                                   f"from step 0 did not apply ({results[name][1][:80]})", True)
 
 
 def tags_result(keyed: bool, states: dict) -> tuple[bool, str]:

@@ -5,8 +5,8 @@ simulator (environment variable ``SOFT_ARM_RUN_KEY``, arm_interface.command_auth
 controller its segment key. A driver that does not tag (or tags with another key) then has every
 state dropped by the controllers: nothing is controlled, and in lockstep each step waits out the
 command timeout. The launcher would only find out from an empty bag at the end, so while the run
-goes on it watches the states itself (:class:`StateTagWatch`, one DDS reader per state topic in
-the launcher's process) and stops the run with one line as soon as the verdict is clear
+goes on it watches the states itself (soft_arm.launch_monitor, one DDS reader per state topic
+in the launcher's process) and stops the run with one line as soon as the verdict is clear
 (:class:`TagTally`). ``--insecure`` runs without any key, as a driver that does not speak the
 tags needs; the run's metrics.json then says ``"authenticated": false``.
 
@@ -22,8 +22,6 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -77,91 +75,6 @@ class TagTally:
         return (f"states not tagged with the run key: {total} states on all {self.n_segments} "
                 f"segments, none verified ({how}{who}); the controllers drop them. Tag them "
                 f"as docs/hardware_driver.md section 12 says, or run with --insecure")
-
-
-class StateTagWatch:
-    """Reads every segment's state topic (raw bytes) in this process and tallies their tags
-    under the run key (arm_interface.wire_bytes.TagCheck, the recorder's check: any layout,
-    sparse sensing and gaps included). ``verdict()`` is TagTally's; ``close()`` ends it."""
-
-    def __init__(self, run_key: str, n_segments: int, namespace: str, domain_id: int,
-                 settle_s: float = 1.0) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from rclpy.signals import SignalHandlerOptions
-        from sensor_msgs.msg import JointState
-
-        from arm_interface import command_auth, wire
-        from arm_interface.ros_wire import qos_profile
-        from arm_interface.wire_bytes import TagCheck
-
-        self.tally = TagTally(n_segments, settle_s)
-        self.check = TagCheck({k: command_auth.segment_key(run_key, k)
-                               for k in range(1, n_segments + 1)})
-        self.lock = threading.Lock()
-        self.topic = wire.state_topic(1, namespace)
-        # the children discover one another on this host only: so must this reader
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        self.rclpy = rclpy
-        self.context = rclpy.Context()
-        # the launcher keeps its own SIGINT/SIGTERM handling (a clean stop of every child)
-        rclpy.init(context=self.context, domain_id=int(domain_id),
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = Node("launcher_tag_watch", context=self.context)
-        for k in range(1, n_segments + 1):
-            self.node.create_subscription(
-                JointState, wire.state_topic(k, namespace),
-                lambda data, k=k: self._on_state(k, data), qos_profile("state", 100), raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = False
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop and self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - a shut-down context at close: nothing to watch
-                return
-
-    def _on_state(self, k: int, data: bytes) -> None:
-        from arm_interface.cdr import decode_joint_state
-
-        try:
-            authentic = self.check.authentic(k, "state", data)
-        except Exception:  # noqa: BLE001 - bytes no verifier can read carry no valid tag
-            authentic = False
-        empty = False
-        if not authentic:
-            try:
-                empty = decode_joint_state(data).frame_id == ""
-            except Exception:  # noqa: BLE001 - malformed: counted as unverified, not untagged
-                empty = False
-        with self.lock:
-            self.tally.record(k, authentic, empty, time.monotonic())
-
-    def verdict(self) -> str | None:
-        """TagTally.verdict now, with the publisher count of segment 1's state topic."""
-        with self.lock:
-            if self.tally.verdict(time.monotonic()) is None:
-                return None
-        try:
-            publishers = self.node.count_publishers(self.topic)
-        except Exception:  # noqa: BLE001 - the graph is not essential to the verdict
-            publishers = None
-        with self.lock:
-            return self.tally.verdict(time.monotonic(), publishers)
-
-    def close(self) -> None:
-        self._stop = True
-        self.thread.join(timeout=2.0)
-        try:
-            self.node.destroy_node()
-            self.executor.shutdown(timeout_sec=1.0)
-        finally:
-            self.rclpy.try_shutdown(context=self.context)
 
 
 def record_authentication(metrics_path: Path, authenticated: bool) -> dict:

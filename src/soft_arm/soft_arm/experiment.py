@@ -230,7 +230,8 @@ class ClosedLoop:
         self.scored_scenario = self.scenario.without_ramp()
         self.arm: ArmDescription = self.scenario.arm
         self.settings = settings
-        self.duration = settings.duration if settings.duration is not None else self.scenario.duration
+        self.duration = (settings.duration if settings.duration is not None
+                         else self.scenario.duration)
         self.n_steps = int(round(self.duration / self.arm.dt))
         self.plant_arm: ArmDescription = self._plant_arm(settings, overrides) \
             if settings.mismatched else self.arm
@@ -444,7 +445,8 @@ def run(settings: RunSettings, progress: bool = False, reference=None) -> RunRes
     mass = np.zeros(T)
     iterations = np.zeros(T, dtype=int)
     residuals = np.zeros(T)
-    strain[0], reference[0], positions[0] = loop.sim.strains, loop.whole_reference(0.0), loop.sim.positions
+    strain[0], reference[0], positions[0] = (loop.sim.strains, loop.whole_reference(0.0),
+                                             loop.sim.positions)
     quaternions[0], mass[0] = loop.sim.quaternions, loop.sim.total_mass
     bar = _progress(T - 1, f"{settings.scenario}/{loop.arm.name}/{settings.actuation}/"
                            f"{settings.timing}") if progress else None

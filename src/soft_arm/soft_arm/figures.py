@@ -128,7 +128,8 @@ def actuation_plot(time, actuation, arm: ArmDescription, components, path: Path)
         raise FigureSkipped("no command recorded")
     plt = _plt()
     fig, axes = plt.subplots(len(components), 1, figsize=(9, 3 * len(components)), squeeze=False)
-    unit = {"f": "N", "m": "N m"} if arm.actuation_model == "active_stress" else {"f": "N/m", "m": "N m/m"}
+    unit = ({"f": "N", "m": "N m"} if arm.actuation_model == "active_stress"
+            else {"f": "N/m", "m": "N m/m"})
     for ax, comp in zip(axes[:, 0], components):
         c = ACTUATION_COMPONENTS.index(comp)
         for k in range(1, arm.n_segments + 1):

@@ -53,7 +53,8 @@ class ComponentNrmse:
                 "per_node_percent": {str(k): v for k, v in self.per_node_percent.items()}}
 
 
-def nrmse(strain: np.ndarray, reference: np.ndarray, nodes: np.ndarray) -> dict[str, ComponentNrmse]:
+def nrmse(strain: np.ndarray, reference: np.ndarray,
+          nodes: np.ndarray) -> dict[str, ComponentNrmse]:
     """NRMSE of every strain component whose reference varies.
 
     strain, reference: (T, M, 6) time series at M nodes; nodes: (M,) their global indices.
@@ -78,7 +79,8 @@ def nrmse(strain: np.ndarray, reference: np.ndarray, nodes: np.ndarray) -> dict[
         out[name] = ComponentNrmse(
             component=name,
             mean_percent=float(per_node.mean()),
-            per_node_percent={int(n): float(v) for n, v in zip(np.asarray(nodes)[varying], per_node)},
+            per_node_percent={int(n): float(v)
+                              for n, v in zip(np.asarray(nodes)[varying], per_node)},
         )
     return out
 

@@ -48,7 +48,8 @@ def children_cpu_s(parent: int | None = None) -> dict[int, tuple[str, float]]:
         try:
             with open(f"/proc/{pid}/stat", "rb") as fh:
                 stat = fh.read().rsplit(b")", 1)[1].split()
-            if int(stat[1]) != parent:  # fields after "(comm)": state, ppid, ..., utime (12), stime (13)
+            # fields after "(comm)": state, ppid, ..., utime (12), stime (13)
+            if int(stat[1]) != parent:
                 continue
             with open(f"/proc/{pid}/cmdline", "rb") as fh:
                 cmdline = fh.read().decode(errors="replace").split("\0")

@@ -315,7 +315,8 @@ def main(argv=None) -> int:
         from .reach_distributed import compare, run_distributed
 
         report["distributed"] = compare(schedule, result,
-                                        run_distributed(schedule, args.arm, args.out / "distributed"))
+                                        run_distributed(schedule, args.arm,
+                                                        args.out / "distributed"))
     (args.out / "reach.json").write_text(json.dumps(report, indent=2))
     title = f"reach: {args.goals} goals on {arm.name}, case {args.case or 'ideal sensing'}"
     (args.out / "reach.md").write_text(table(report, title))

@@ -6,6 +6,9 @@ form a driver may publish its states (docs/hardware_driver.md section 2): full s
 channels (each scored against the reference averaged over its nodes), no strain rates, and gaps
 (counted per segment in ``sensing``, never interpolated). A metric that cannot be computed from
 what was recorded (the shape without a backbone) is null, with the reason in ``not_computed``.
+Beside the paper's NRMSE, which skips a component whose reference does not vary,
+``nrmse_percent_all_components`` scores every component, and ``shape_settling`` is the shape
+inside the settling window that ``shape`` skips (soft_arm.complete_scores).
 
 The run's reference and settling time come from the reference node's ``<ns>/scenario``. A bag
 without it is refused (one line, exit 2): scored anyway, it would be scored with a settling time
@@ -27,6 +30,7 @@ import numpy as np
 from arm_interface import wire
 
 from .bag_series import BagSeries, read_series  # noqa: F401 - re-exported (tests, users)
+from .complete_scores import nrmse_all_components, settling_rows, shape_settling
 from .completeness import check, summary
 from .metrics import default_settling_time, nrmse, nrmse_by_segment
 from .sensed_metrics import channel_reference, sensed_metrics, spread_over_nodes
@@ -34,6 +38,10 @@ from .sensed_metrics import channel_reference, sensed_metrics, spread_over_nodes
 #: exit statuses: the bag is incomplete (no --allow-incomplete); it cannot be reported at all
 EXIT_INCOMPLETE = 1
 EXIT_UNREADABLE = 2
+#: name prefix of a segment controller's own /diagnostics statuses (its index follows)
+CONTROLLER_STATUS_PREFIX = "soft_arm/segment_controller_"
+#: the gains a controller reports after a live retune (segment_controller.law.ControlGains)
+GAIN_NAMES = ("p1", "v1", "p2", "v2", "km1", "km2", "i1", "i2")
 
 
 class NoScenario(ValueError):
@@ -41,10 +49,12 @@ class NoScenario(ValueError):
     not asked for."""
 
 
-def scored_scenario(series: BagSeries):
+def scored_scenario(series: BagSeries, ramped: bool = False):
     """The paper's reference (no ramp-in) the run is scored against, rebuilt from the reference
     node's ``<ns>/scenario`` JSON; None when the bag has none (a reference of its own: the
-    recorded reference is scored, without shape metrics). Raises ValueError on a bad JSON."""
+    recorded reference is scored, without shape metrics). Raises ValueError on a bad JSON.
+    ``ramped``: the reference as the reference node published it, with its ramp-in (what the
+    arm is asked to follow inside the settling window, where ``shape_settling`` scores it)."""
     info = series.scenario
     if not info:
         return None
@@ -61,10 +71,12 @@ def scored_scenario(series: BagSeries):
         if "source" in info:  # a goal run or a trajectory: the source rebuilds itself
             from reference_gen.sources import build_source
 
-            return build_source(info["source"], arm).without_ramp()
+            source = build_source(info["source"], arm)
+            return source if ramped else source.without_ramp()
+        ramp = {"ramp_time": float(info.get("ramp_time", 0.0))} if ramped else {}
         return get_scenario(str(info["scenario"]), arm,
                             amplitude_scale=float(info["amplitude_scale"]),
-                            duration=float(info["duration"]))
+                            duration=float(info["duration"]), **ramp)
     except (KeyError, TypeError, ValueError, ConfigError) as exc:
         raise ValueError(f"the recorded scenario description is unusable: {exc}") from None
 
@@ -91,8 +103,9 @@ def metrics_from_series(series: BagSeries, allow_no_scenario: bool = False) -> d
         base, ok = _channel_metrics(series, scenario)
     missing_commands = int(np.isnan(series.actuation[1:, 1:, 0]).any(axis=1).sum())
     errors = [d for d in series.diagnostics if d.get("level", 0) >= 2]
-    # the simulator's (driver's) last status; the recorder publishes its own on /diagnostics
-    driver = [d for d in series.diagnostics if d.get("name") != "soft_arm/recorder"]
+    # the simulator's (driver's) last status; the recorder and the controllers publish their own
+    driver = [d for d in series.diagnostics if d.get("name") != "soft_arm/recorder"
+              and not str(d.get("name", "")).startswith(CONTROLLER_STATUS_PREFIX)]
     last = driver[-1] if driver else {}
     if series.goal_statuses or (series.scenario or {}).get("scenario") == "goal":
         from .goal_report import goal_metrics
@@ -108,8 +121,26 @@ def metrics_from_series(series: BagSeries, allow_no_scenario: bool = False) -> d
         "malformed_commands_recorded": series.malformed_commands,
         "stopped_with_error": errors[-1] if errors else None,
         "last_diagnostics": last,
+        "gain_changes": _gain_changes(series),
         "description": series.description,
     }
+
+
+def _gain_changes(series: BagSeries) -> list[dict]:
+    """Live retunes the controllers reported (``ros2 param set``), in order: the segment, the
+    sample after which the new gains took effect (s) and the gains then in effect."""
+    out = []
+    for d in series.diagnostics:
+        name = str(d.get("name", ""))
+        if not name.startswith(CONTROLLER_STATUS_PREFIX) or "gains_set_after_t_s" not in d:
+            continue
+        try:
+            out.append({"segment": int(name[len(CONTROLLER_STATUS_PREFIX):]),
+                        "after_t_s": float(d["gains_set_after_t_s"]),
+                        "gains": {k: float(d[k]) for k in GAIN_NAMES if k in d}})
+        except ValueError:
+            continue
+    return out
 
 
 def _node_metrics(series: BagSeries, scenario) -> tuple[dict, np.ndarray]:
@@ -133,12 +164,16 @@ def _node_metrics(series: BagSeries, scenario) -> tuple[dict, np.ndarray]:
                                        for c, v in per.items()},
             "nrmse_percent_per_segment": {str(k): v for k, v in seg.items()},
             "settings": {"scored_against": "the recorded reference (no <ns>/scenario)"},
+            **nrmse_all_components(s, r, _length(series)),
             **_no_shape(NO_SCENARIO),
         }
         base.update(_mass_drift(series))
         return base, ok
     if not full[1:].any():
         raise ValueError("the bag has no sample with a full state after t_0")
+    if scenario.arm.n_nodes != series.n_nodes:
+        raise ValueError(f"the states cover N = {series.n_nodes} nodes, the run's scenario is "
+                         f"of an arm with N = {scenario.arm.n_nodes}: not comparable")
     keep = np.flatnonzero(full)
     time = series.time[keep]
     reference = scenario.evaluate(time, np.arange(series.n_nodes + 1))[0]
@@ -150,9 +185,17 @@ def _node_metrics(series: BagSeries, scenario) -> tuple[dict, np.ndarray]:
     base = scored_metrics(time, series.strain[keep], reference, positions,
                           quaternions if whole_backbone else None, series.mass, scenario.arm,
                           scenario, settling)
+    dt = scenario.arm.dt
+    scored = ~settling_rows(time, settling, dt)
+    scored[0] = False
+    base.update(nrmse_all_components(series.strain[keep][scored][:, 1:],
+                                     reference[scored][:, 1:], scenario.arm.length))
     if whole_backbone:
-        scored = time[1:] >= time[0] + settling - 1e-9 * scenario.arm.dt
         base.update(not_computed={}, shape_source=_shape_source(series, int(scored.sum()), 0))
+        base["shape_settling"], why = shape_settling(scored_scenario(series, ramped=True), time,
+                                                     positions, quaternions, settling, dt)
+        if why is not None:
+            base["not_computed"]["shape_settling"] = why
     else:  # the backbone is missing at some samples: the shape from those that have it
         base.update(_shape(series, scenario, keep, settling))
     base["settings"] = {"settling_time_s": settling, "initial": "rest",
@@ -175,8 +218,13 @@ def _channel_metrics(series: BagSeries, scenario) -> tuple[dict, np.ndarray]:
         against = "the recorded reference (no <ns>/scenario)"
     dt = float((series.description or {}).get("dt", 0.0) or 0.0)
     measured = series.channel_strain
-    base = sensed_metrics(series.time, measured, channel_reference(reference, series.channels),
-                          series.channels, settling, dt)
+    sensed_reference = channel_reference(reference, series.channels)
+    base = sensed_metrics(series.time, measured, sensed_reference, series.channels, settling, dt)
+    scored = ~settling_rows(series.time, settling, dt)
+    scored[0] = False
+    base.update(nrmse_all_components(measured[scored], sensed_reference[scored],
+                                     scenario.arm.length if scenario is not None
+                                     else _length(series)))
     base["settings"] = {"settling_time_s": settling,
                         "scored_against": against + ", each sensed channel against it averaged "
                         "over the channel's nodes (what its controller tracks)"}
@@ -195,9 +243,16 @@ NO_SCENARIO = ("no <ns>/scenario in the bag: there is no reference backbone to c
                "shape with")
 
 
+def _length(series: BagSeries) -> float | None:
+    """The arm's length L (m) from the bag's description, None when it does not say."""
+    length = (series.description or {}).get("length")
+    return float(length) if isinstance(length, (int, float)) and length > 0 else None
+
+
 def _no_shape(reason: str) -> dict:
-    return {"shape": None, "shape_whole_run": None,
-            "not_computed": {"shape": reason, "shape_whole_run": reason}}
+    return {"shape": None, "shape_whole_run": None, "shape_settling": None,
+            "not_computed": {"shape": reason, "shape_whole_run": reason,
+                             "shape_settling": reason}}
 
 
 def _shape(series: BagSeries, scenario, rows: np.ndarray, settling: float) -> dict:
@@ -220,9 +275,12 @@ def _shape(series: BagSeries, scenario, rows: np.ndarray, settling: float) -> di
         sparse = (f"; the shape is not reconstructed from the {len(series.channels)} sensed "
                   f"strain channels ({means} of them means over several nodes)") if means else ""
         return _no_shape(f"no scored sample has the whole backbone{recorded}{sparse}")
+    settling_shape, why = shape_settling(scored_scenario(series, ramped=True), time, p, q,
+                                         settling, dt)
     return {"shape": shape_metrics(scenario, time[scored], p[scored], q[scored]),
             "shape_whole_run": shape_metrics(scenario, time[have], p[have], q[have]),
-            "not_computed": {},
+            "shape_settling": settling_shape,
+            "not_computed": {} if why is None else {"shape_settling": why},
             "shape_source": _shape_source(series, int(scored.sum()),
                                           int((window & ~have).sum()))}
 

@@ -65,7 +65,8 @@ def _one(args) -> dict:
     try:
         result = run(settings)
     except Exception as exc:  # a failed run is a result of the table, with its reason
-        return {"name": _name(settings), "settings": settings, "error": f"{type(exc).__name__}: {exc}",
+        return {"name": _name(settings), "settings": settings,
+                "error": f"{type(exc).__name__}: {exc}",
                 "trace": traceback.format_exc(limit=3)}
     result.save(d)
     if figures:
@@ -141,9 +142,9 @@ def summary(results: list[dict], arm: str = "hydrogel") -> str:
                 return r.get("metrics")
         return None
 
-    lines = [f"| scenario | component | paper % | from rest, after settling % | target % | "
-             f"tip orientation deg | backbone max % L | mass drift | start on the reference "
-             f"(paper's start) % | its tip orientation deg | its backbone max % L |",
+    lines = ["| scenario | component | paper % | from rest, after settling % | target % | "
+             "tip orientation deg | backbone max % L | mass drift | start on the reference "
+             "(paper's start) % | its tip orientation deg | its backbone max % L |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for scenario in SCENARIO_ORDER:
         rest, ref = pick(scenario, "rest"), pick(scenario, "reference")
@@ -163,8 +164,10 @@ def summary(results: list[dict], arm: str = "hydrogel") -> str:
                     t = TARGET_NRMSE[comp]
                     cells += [f"{_fmt(val)}{' ✓' if val is not None and val <= t else ' ✗'}",
                               f"{t}",
-                              f"{_fmt(tip)}{' ✓' if tip is not None and tip <= TARGET_TIP_ORIENTATION_DEG else ' ✗'}",
-                              f"{_fmt(bb)}{' ✓' if bb is not None and bb <= TARGET_BACKBONE_PERCENT_L else ' ✗'}",
+                              _fmt(tip) + (" ✓" if tip is not None
+                                           and tip <= TARGET_TIP_ORIENTATION_DEG else " ✗"),
+                              _fmt(bb) + (" ✓" if bb is not None
+                                          and bb <= TARGET_BACKBONE_PERCENT_L else " ✗"),
                               f"{m.get('mass_drift_relative', float('nan')):.1e}"]
                 else:
                     cells += [_fmt(val), _fmt(tip), _fmt(bb)]

@@ -71,9 +71,8 @@ CASES: dict[str, dict] = {
 }
 SEED = 9
 #: T_a (s) of every controller's adaptive feedforward (segment_controller.adaptation) outside
-#: --baseline: 8 s (shortened by the adaptation itself on a fast reference), measured against
-#: 5 s (faster on the mismatched rows, worse with noise: torsion noise_1pct tip 0.80 deg
-#: against 0.50) and 2 s (unstable on torsion E x1.3)
+#: --baseline: 8 s (shortened by the adaptation itself on a fast reference); shorter times adapt
+#: faster but amplify noise (docs/robustness.md, "Design constants")
 ADAPTATION_TIME = 8.0
 
 
@@ -244,7 +243,8 @@ def compare_with_bag(settings: RunSettings, result, bag: Path) -> dict:
         if stamp not in backbone:
             missing += 1
             continue
-        position_diff = max(position_diff, float(np.abs(backbone[stamp] - result.positions[i]).max()))
+        position_diff = max(position_diff,
+                            float(np.abs(backbone[stamp] - result.positions[i]).max()))
     return {"max_state_diff": state_diff, "max_position_diff_m": position_diff,
             "missing_samples": missing, "equal_to_1e-9": bool(
                 missing == 0 and state_diff <= 1e-9 and position_diff <= 1e-9)}

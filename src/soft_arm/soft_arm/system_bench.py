@@ -75,7 +75,8 @@ def _domain_id() -> int:
     return int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
 
 
-def _settings(out: Path, *, steps: int | None = None, duration: float = 0.0, **kwargs) -> LaunchSettings:
+def _settings(out: Path, *, steps: int | None = None, duration: float = 0.0,
+              **kwargs) -> LaunchSettings:
     dt = float(kwargs.pop("dt", 0.0))
     if steps is not None:
         duration = steps * (dt or HYDROGEL_DT_S)

@@ -134,3 +134,14 @@ class Coverage:
     def holds(self, t_ns: int) -> bool:
         """Whether the recorder holds the /clock of ``t_ns`` and every command taken up to it."""
         return self.clock_ns >= t_ns and not any(t <= t_ns for t in self._taken)
+
+    def missing(self, t_ns: int) -> str:
+        """What the recorder is not yet known to hold for ``holds(t_ns)``, in words ("" when
+        nothing is missing)."""
+        parts = [] if self.clock_ns >= t_ns else [f"/clock held to {self.clock_ns / 1e9:.6f} s"]
+        for k in sorted({k for t, ks in self._taken.items() if t <= t_ns for k in ks
+                         if self.commands_ns[k] < t}):
+            first = min(t for t, ks in self._taken.items() if k in ks)
+            parts.append(f"segment {k}'s command held to {self.commands_ns[k] / 1e9:.6f} s, "
+                         f"one taken at {first / 1e9:.6f} s")
+        return ", ".join(parts)

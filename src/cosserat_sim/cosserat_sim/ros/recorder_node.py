@@ -1,4 +1,5 @@
-"""The bag recorder node: records every topic of the arm's namespace, /clock and /diagnostics.
+"""The bag recorder node: records every topic of the arm's namespace, /clock, /diagnostics and
+the /parameter_events of the arm's nodes (a live retune is part of the run).
 
 ``python -m cosserat_sim.ros.recorder_node --ros-args -p output:=DIR [-p namespace:=/arm]
 [-p arm.n_segments:=8]``
@@ -38,7 +39,8 @@ counted (``replayed_messages``), not written (arm_interface.intake.Freshness). E
 survives any bytes (arm_interface.intake.guarded; ``malformed_messages``).
 The same holds for what decides how the bag is scored: ``<ns>/scenario`` (the reference node),
 ``<ns>/description`` and ``/diagnostics`` (the simulator) are recorded only when signed with
-the run's document key (or, for a segment controller's own rejection counts, its segment key) (arm_interface.command_auth.document_key; the recorder signs its own
+the run's document key (or, for a segment controller's own rejection counts, its segment key)
+(arm_interface.command_auth.document_key; the recorder signs its own
 status the same way): before, a second run refused on the same domain left its scenario and
 its simulator's refusal in the first run's bag, which was then scored as the wrong scenario
 with the other run's error. ``<ns>/goal_status`` (the reference node's goal verdicts, which the
@@ -50,6 +52,11 @@ launcher leaves no recorder behind); 1 when the bag cannot be written (a full di
 2 for a bad parameter or an output directory that exists.
 """
 from __future__ import annotations
+
+from arm_interface.early_stop import stop_quietly_while_starting
+
+# a stop while the imports below run: one line, no traceback
+stop_quietly_while_starting("cosserat_sim.ros.recorder_node", "recorder")
 
 import os
 import struct
@@ -75,6 +82,7 @@ from arm_interface.ros_params import (
     StopSignal,
     close_node,
     declare_typed,
+    resolve_namespace,
     exit_on_config_error,
     freeze_heap,
     leased_qos,
@@ -95,6 +103,8 @@ READY = -1
 
 #: Subscriber history depth: large, so a burst is not overwritten before the callback runs.
 RECORD_DEPTH = 1000
+#: rclpy's parameter change events (rcl_interfaces/ParameterEvent), recorded for this arm's nodes
+PARAMETER_EVENTS_TOPIC = "/parameter_events"
 
 #: The run's documents under the namespace (std_msgs/String JSON, latched): the reference
 #: node's scenario (what the report rebuilds the reference and the settling time from) and the
@@ -107,7 +117,8 @@ class RecorderNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("recorder", **kwargs)
         self.output = declare_typed(self, "output", "", "a bag directory to create")
-        self.namespace = wire.normalize_namespace(declare_typed(self, "namespace", wire.DEFAULT_NAMESPACE))
+        self.namespace = resolve_namespace(self, declare_typed(
+            self, "namespace", "", "the wire namespace (\"\": the node's own, /arm at the root)"))
         n_segments = declare_typed(self, "arm.n_segments", 8, "an integer >= 1")
         period = declare_typed(self, "discovery_period", 0.2, "a number > 0 (s)")
         if not self.output:
@@ -199,7 +210,7 @@ class RecorderNode(Node):
 
     # -- subscriptions --------------------------------------------------------------------------
     def _in_scope(self, topic: str) -> bool:
-        if topic in (wire.CLOCK_TOPIC, wire.DIAGNOSTICS_TOPIC):
+        if topic in (wire.CLOCK_TOPIC, wire.DIAGNOSTICS_TOPIC, PARAMETER_EVENTS_TOPIC):
             return True
         if topic in (self.namespace + RECORDER_ACK_SUFFIX, self.namespace + RECORDER_HELD_SUFFIX,
                      self.namespace + DRIVER_ALIVE_SUFFIX):
@@ -211,13 +222,15 @@ class RecorderNode(Node):
     def _subscribe(self, topic: str, type_str: str, spec: wire.QosSpec) -> None:
         cls = message_class(type_str)
         qos = QoSProfile(
-            reliability=ReliabilityPolicy.RELIABLE if spec.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
+            reliability=(ReliabilityPolicy.RELIABLE if spec.reliability == "reliable"
+                         else ReliabilityPolicy.BEST_EFFORT),
             durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == "transient_local"
                         else DurabilityPolicy.VOLATILE),
             history=HistoryPolicy.KEEP_LAST,
             depth=RECORD_DEPTH,
         )
-        self.bag.add_topic(topic, type_str, offered_qos(spec.reliability, spec.durability, spec.history, spec.depth))
+        self.bag.add_topic(topic, type_str,
+                           offered_qos(spec.reliability, spec.durability, spec.history, spec.depth))
         parsed = wire.parse_segment_topic(topic)
         segment = parsed[1] if parsed is not None and parsed[2] == "state" and \
             parsed[1] in self.latest_ns else 0
@@ -228,6 +241,8 @@ class RecorderNode(Node):
             write = self._document_writer(topic, cls)
         elif topic == wire.CLOCK_TOPIC:
             write = self._clock_writer(write)
+        elif topic == PARAMETER_EVENTS_TOPIC:
+            write = self._parameter_events_writer(write, cls)
 
         if self.executor_kind == "single":
             def on_message(data: bytes, info: dict, _topic: str = topic, _k: int = segment) -> None:
@@ -248,6 +263,23 @@ class RecorderNode(Node):
         self.malformed += 1
         self.get_logger().warning(f"a message that could not be read ({type(exc).__name__}: "
                                   f"{exc}; {self.malformed} so far)", throttle_duration_sec=1.0)
+
+    def _parameter_events_writer(self, write, cls):
+        """``write`` for /parameter_events that keeps the events of this arm's nodes (a live
+        retune of a controller's gains is part of the run; other arms' are not)."""
+        from rclpy.serialization import deserialize_message
+
+        prefix = self.namespace + "/"
+
+        def events_write(topic: str, data: bytes, log_ns: int, publish_ns: int, k: int) -> None:
+            try:
+                node = deserialize_message(data, cls).node
+            except Exception:  # noqa: BLE001 - bytes that are no event: not this arm's
+                self.malformed += 1
+                return
+            if not self.namespace or node.startswith(prefix):
+                write(topic, data, log_ns, publish_ns, k)
+        return events_write
 
     def _clock_writer(self, write):
         """``write`` for /clock that also keeps its newest stamp (sim_time_ns)."""
@@ -408,16 +440,20 @@ class RecorderNode(Node):
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subscriptions_by_topic or topic in self._skipped or not self._in_scope(topic):
+            if (topic in self._subscriptions_by_topic or topic in self._skipped
+                    or not self._in_scope(topic)):
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:
                 continue  # only subscribers so far: decide the QoS once a publisher shows up
             type_str = types[0]
             if len(types) > 1:
-                self.get_logger().warning(f"{topic} has several types {types}; recording {type_str}")
-            reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
-            latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
+                self.get_logger().warning(
+                    f"{topic} has several types {types}; recording {type_str}")
+            reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                           for p in publishers)
+            latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                          for p in publishers)
             spec = wire.QosSpec("reliable" if reliable else "best_effort",
                                 "transient_local" if latched else "volatile", "keep_last",
                                 max(p.qos_profile.depth for p in publishers) or 1)
@@ -469,7 +505,8 @@ def main(args: list[str] | None = None) -> None:
 
     die_with_parent()
     harden_time_source()  # before any node: a /clock must not end this one
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=sys.argv if args is None else args,
+               signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignal(hard_exit_s=10.0)
     try:
         node = exit_on_config_error("recorder", RecorderNode)

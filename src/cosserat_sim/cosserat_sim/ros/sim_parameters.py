@@ -80,7 +80,8 @@ class SimulatorParameters:
         except ValueError as exc:
             raise ParameterError("sensor/actuator parameters", str(exc)) from None
         if sensed < 0:
-            raise ParameterError("sensed_nodes_per_segment", f"expected an integer >= 0, got {sensed}")
+            raise ParameterError("sensed_nodes_per_segment",
+                                 f"expected an integer >= 0, got {sensed}")
         # ONE model, measured once per sample: the same draws as in-process for the same seed
         try:
             self.sensors = None if sensors.ideal else SensorModel(

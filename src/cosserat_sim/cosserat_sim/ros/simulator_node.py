@@ -43,9 +43,9 @@ one is: a stalled recorder pauses the run instead of losing samples (the publish
 10 always holds the unacknowledged ones). The same holds for the /clock of that sample and
 every command taken up to it, from the recorder's ``<ns>/recorder/held``
 (cosserat_sim.ros.record_coverage: a command the recorder lags on while the states flow would
-otherwise be pushed out of its controller's history). A recorder gone from the graph, or
-silent for ``record_timeout_s``, stops the run (exit 1). Real-time: never paced by the recorder; the lag is
-reported (``recorder_lag_steps``, ``recorder_lag_max_steps``), losses by the recorder itself.
+otherwise be pushed out of its controller's history). A recorder gone from the graph, or silent
+for ``record_timeout_s``, stops the run (exit 1). Real-time: never paced by the recorder; the lag
+is reported (``recorder_lag_steps``, ``recorder_lag_max_steps``), losses by the recorder itself.
 
 Authenticity: with a run key (environment, arm_interface.command_auth) every state is tagged and
 every command must carry segment k's tag, else it is rejected (``rejected_auth``) before any
@@ -59,9 +59,15 @@ required node exited during start-up, or a parameter is invalid; 0 on SIGINT/SIG
 stop, said on /diagnostics).
 
 Progress goes to stdout, one line per ``progress_period_s``:
-``progress <steps done>/<total> <steps/s> steps/s t=<sim time> s`` (the launcher parses it).
+``progress <steps done>/<total> <steps/s> steps/s t=<sim time> s``, for a person reading the
+log (`soft-arm launch` follows the run on the wire: docs/hardware_driver.md section 8).
 """
 from __future__ import annotations
+
+from arm_interface.early_stop import stop_quietly_while_starting
+
+# a stop while the imports below run: one line, no traceback
+stop_quietly_while_starting("cosserat_sim.ros.simulator_node", "simulator")
 
 import os
 import sys
@@ -558,9 +564,12 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
             if self.done.done():
                 return
         if self.blocked_since is not None and now - self.blocked_since > self.record_timeout_s:
+            missing = "" if self.coverage is None else self.coverage.missing(
+                wire.seconds_to_nanoseconds(max(0, self.step_index - self.record_window) * self.dt))
             self._fail(f"the recorder acknowledged nothing for {self.record_timeout_s:.0f} s "
-                       f"(last: t = {self.record_ack_ns / 1e9:.6f} s): stopping, the run would "
-                       f"go unrecorded", self.step_index, self.step_index * self.dt)
+                       f"(last: t = {self.record_ack_ns / 1e9:.6f} s"
+                       + (f"; {missing}" if missing else "") + "): stopping, the run would "
+                       "go unrecorded", self.step_index, self.step_index * self.dt)
             return
         if not (self.started and self.waiting):
             return

@@ -98,7 +98,8 @@ def missing_subscribers(node, wait: WaitList, segments: Iterable[int], namespace
             missing.append(f"{topic}: {state_pubs[k].get_subscription_count()} of "
                            f"{needed} subscriptions matched")
     if wait.observers:
-        for pub, topic in ((clock_pub, wire.CLOCK_TOPIC), (diagnostics_pub, wire.DIAGNOSTICS_TOPIC)):
+        for pub, topic in ((clock_pub, wire.CLOCK_TOPIC),
+                           (diagnostics_pub, wire.DIAGNOSTICS_TOPIC)):
             subs = node.get_subscriptions_info_by_topic(topic)
             want = sum(1 for name in wait.observers if _has(subs, name))
             if pub.get_subscription_count() < want:

@@ -13,7 +13,12 @@ here for the importers outside the ROS packages that have not moved yet.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from arm_interface.early_stop import stop_quietly_while_starting
+
+# the reference node's package: a stop while the imports below run, one line, no traceback
+stop_quietly_while_starting("reference_gen.ros.reference_node", "reference")
+
+from dataclasses import dataclass  # noqa: E402
 
 from reference_gen.scenarios import DEFAULT_RAMP_TIME
 from arm_interface.ros_params import (  # noqa: F401 - re-exported (see the module docstring)
@@ -27,6 +32,7 @@ from arm_interface.ros_params import (  # noqa: F401 - re-exported (see the modu
     exit_on_config_error,
     make_executor,
     one_line,
+    resolve_namespace,
     ros_parameter_args,
     spin_until,
 )
@@ -129,11 +135,13 @@ def scenario_tip_radius(p: RunParameters) -> float:
     """The ``tip_radius`` parameter (m; 0 = the preset's) that gives the plant and the
     controllers the scenario's arm: the shear scenario uses a uniform arm (tip = base radius)."""
     scenario_arm = run_scenario(p).arm
-    return 0.0 if scenario_arm.tip_radius == run_arm(p).tip_radius else float(scenario_arm.tip_radius)
+    return (0.0 if scenario_arm.tip_radius == run_arm(p).tip_radius
+            else float(scenario_arm.tip_radius))
 
 
 def declare_run_parameters(node) -> RunParameters:
     """Declare RUN_PARAMETERS on an rclpy node and return their values (types checked:
     ParameterError; the values themselves are checked by run_scenario)."""
     values = {name: declare_typed(node, name, default) for name, default in RUN_PARAMETERS.items()}
+    values["namespace"] = resolve_namespace(node, values["namespace"])
     return RunParameters(**values)

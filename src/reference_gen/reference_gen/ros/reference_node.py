@@ -40,6 +40,11 @@ Run: ``python -m reference_gen.ros.reference_node --ros-args -p scenario:=bendin
 """
 from __future__ import annotations
 
+from arm_interface.early_stop import stop_quietly_while_starting
+
+# a stop while the imports below run: one line, no traceback
+stop_quietly_while_starting("reference_gen.ros.reference_node", "reference")
+
 import json
 import os
 import sys
@@ -115,7 +120,8 @@ class ReferenceNode(Node):
         except ValueError:
             raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
         self.pubs = {
-            k: self.create_publisher(JointTrajectory, wire.reference_topic(k, self.params.namespace), qos)
+            k: self.create_publisher(JointTrajectory,
+                                     wire.reference_topic(k, self.params.namespace), qos)
             for k in range(1, self.arm.n_segments + 1)
         }
         self.duration = duration
@@ -257,8 +263,8 @@ def main(argv: list[str] | None = None) -> int:
             if node.driver.beats > 0 or node.sim_time() > 0.0:
                 node.driver.arm()
             if node.driver.check() and not gone.done():
-                print(f"reference: the driver is gone ({node.driver.reason}): exiting", file=sys.stderr,
-                      flush=True)
+                print(f"reference: the driver is gone ({node.driver.reason}): exiting",
+                      file=sys.stderr, flush=True)
                 gone.set_result(True)
 
         freeze_heap()

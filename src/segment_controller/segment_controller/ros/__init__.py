@@ -14,7 +14,9 @@ def declare_gain_parameters(node):
 
     preset = declare_typed(node, "gains", DEFAULT_GAINS)
     base = asdict(check_gains(preset))
-    values = {f.name: declare_typed(node, f.name, float(base[f.name]), "a gain >= 0")
+    values = {f.name: declare_typed(node, f.name, float(base[f.name]),
+                                    "a gain >= 0 (finite); takes effect at the next state",
+                                    tunable=True)
               for f in fields(ControlGains)}
     return check_gains(preset, values)
 

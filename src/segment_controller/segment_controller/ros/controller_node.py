@@ -39,10 +39,15 @@ when the driver has been gone from the graph for 1 s, and on SIGINT/SIGTERM.
 """
 from __future__ import annotations
 
+from arm_interface.early_stop import stop_quietly_while_starting
+
+# a stop while the imports below run: one line, no traceback
+stop_quietly_while_starting("segment_controller.ros.controller_node", "segment_controller")
+
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import rclpy
@@ -55,13 +60,10 @@ from trajectory_msgs.msg import JointTrajectory
 from arm_interface import command_auth, intake, wire
 from arm_interface.ros_wire import (
     WireError,
-    duration_ns,
     qos_profile,
     sign_diagnostics,
     stamp_ns,
-    time_ns,
     unpack_measurement,
-    unpack_reference,
     unpack_state,
 )
 from arm_interface.config import ParameterError
@@ -80,83 +82,23 @@ from arm_interface.ros_params import (
 from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader, all_finite
 from reference_gen.scenarios import SegmentReference
 from segment_controller.deadline import DeadlineMonitor
-from segment_controller.estimation import EstimatorSettings, SegmentEstimator
-from segment_controller.law import LAW_BACKENDS, LawOptions, SegmentController
+from segment_controller.law import LAW_BACKENDS, SegmentController
 from segment_controller.ros import declare_gain_parameters
-
-#: a stamp and a reference sample time match within this (ns): stamps are round(t * 1e9)
-STAMP_TOLERANCE_NS = 1000
-
-
-class _Untagged(WireError):
-    """A reference window whose tag does not verify."""
-
+from segment_controller.ros.parameters import declare_estimator, declare_law_options, retune
+from segment_controller.ros.reference_windows import (
+    STAMP_TOLERANCE_NS,
+    ReferenceWindow,
+    ReferenceWindows,
+    UntaggedWindow,
+)
 
 #: kinds of rejected message a controller reports (arm_interface.intake)
 REJECTION_KINDS = (intake.MALFORMED, intake.UNTAGGED, intake.REPLAYED, intake.LAYOUT,
                    intake.NONFINITE)
-#: reference windows held at most (only windows that still reach the current sample are kept)
-MAX_WINDOWS = 64
+#: s of wall time a controller waits for its command readers beyond the first before answering
+COMMAND_READERS_WAIT_S = 5.0
 #: s between two /diagnostics messages of a controller's rejections while they grow
 REJECTIONS_PERIOD_S = 1.0
-
-
-class _Trajectory:
-    """One received reference window: integer-ns sample times and the (T, n, 6) arrays."""
-
-    def __init__(self, msg: JointTrajectory, nodes: tuple[int, ...], key: bytes | None = None):
-        times, ref_nodes, strain, rate, accel = unpack_reference(msg)
-        if tuple(ref_nodes) != nodes:
-            raise WireError(f"reference covers nodes {ref_nodes}, this segment owns {nodes}")
-        start = time_ns(msg.header.stamp)
-        self.t_ns = np.array([start + duration_ns(p.time_from_start) for p in msg.points],
-                             dtype=np.int64)
-        if key is not None and not command_auth.verify_reference(
-                key, self.t_ns, msg.joint_names, strain, rate, accel, msg.header.frame_id):
-            raise _Untagged("not tagged with this segment's key (not the run's reference node)")
-        self.strain = strain
-        self.rate = rate if rate is not None else np.zeros_like(strain)
-        self.accel = accel if accel is not None else np.zeros_like(strain)
-        self.nodes = nodes
-        # the scenario's own area rule A/A0 = 1/|v_bar| (reference_gen.scenarios.reference),
-        # for the whole window at once: (T, n)
-        self.area = 1.0 / np.linalg.norm(strain[:, :, :3], axis=2)
-        if not (np.isfinite(self.area).all() and (self.area > 0.0).all()):
-            raise WireError("reference strain has a zero stretch |v| (no area A/A0 = 1/|v|)")
-        for window in (self.strain, self.rate, self.accel, self.area):
-            window.setflags(write=False)  # its samples are views the law may keep, not copy
-        self._samples: dict[int, SegmentReference] = {}
-        # sample times as Python ints; on a uniform grid (the reference node's) index() is
-        # arithmetic, not a search (it runs twice per state)
-        self._times = [int(x) for x in self.t_ns]
-        steps = np.diff(self.t_ns)
-        self._step_ns = int(steps[0]) if steps.size and steps[0] > 0 and (steps == steps[0]).all() \
-            else 0
-
-    def index(self, t_ns: int) -> int | None:
-        if self._step_ns:
-            i = (t_ns - self._times[0] + self._step_ns // 2) // self._step_ns
-            if 0 <= i < len(self._times) and abs(self._times[i] - t_ns) <= STAMP_TOLERANCE_NS:
-                return i
-            return None
-        i = int(np.searchsorted(self.t_ns, t_ns - STAMP_TOLERANCE_NS))
-        if i < self.t_ns.size and abs(int(self.t_ns[i]) - t_ns) <= STAMP_TOLERANCE_NS:
-            return i
-        return None
-
-    def sample(self, i: int) -> SegmentReference:
-        """The reference at sample i (immutable; cached: step i's "next" is step i+1's "now").
-        The window was checked whole when it arrived (unpack_reference: shapes, finite values;
-        the area above), so a sample skips SegmentReference's per-object checks (14 % of a
-        controller's busy time in a profile)."""
-        ref = self._samples.get(i)
-        if ref is None:
-            if len(self._samples) > 4:
-                self._samples.clear()
-            ref = self._samples[i] = SegmentReference._trusted(
-                self._times[i] / 1e9, self.nodes, self.strain[i], self.rate[i],
-                self.accel[i], self.area[i])
-        return ref
 
 
 @dataclass(frozen=True)
@@ -222,9 +164,9 @@ class SegmentControllerNode(Node):
                 f"{self.segment_index}")
         # the only part of the arm this controller is given: its own sections
         self.controller = SegmentController(arm.segment(self.segment_index), gains, "sampled",
-                                            reference_rate, options=self._declare_law_options(),
+                                            reference_rate, options=declare_law_options(self),
                                             law_backend=law_backend)
-        self.estimator = self._declare_estimator(arm.segment(self.segment_index))
+        self.estimator = declare_estimator(self, arm.segment(self.segment_index))
         deadline = declare_typed(self, "answer_deadline_s", 0.0, "a number >= 0 (s)")
         if not deadline >= 0.0:
             raise ParameterError("answer_deadline_s", f"expected a number >= 0 (s), got {deadline}")
@@ -232,10 +174,7 @@ class SegmentControllerNode(Node):
         del arm
         self.nodes = tuple(self.controller.nodes)
         ns, k = self.params.namespace, self.segment_index
-        #: the windows held, newest last: every one that still reaches the newest state answered
-        #: (a reference node whose clock is pushed ahead publishes its windows early, and none
-        #: of them may push out the window of the current sample)
-        self.trajectories: list[_Trajectory] = []
+        self.windows = ReferenceWindows()
         self.rejections = intake.Rejections()
         self.freshness = intake.Freshness()  # tagged states and reference windows
         self.next_rejections_report = 0.0
@@ -245,7 +184,8 @@ class SegmentControllerNode(Node):
         self.rejoins = 0  #: law restarts after a gap in the samples (or a start mid-run)
         # the hot path: states read from their bytes, commands published as bytes
         self.state_reader = SegmentReader(self.nodes, "state")
-        self.pub = self.create_publisher(JointState, wire.command_topic(k, ns), qos_profile("command"))
+        self.pub = self.create_publisher(JointState, wire.command_topic(k, ns),
+                                         qos_profile("command"))
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
                                                      qos_profile("diagnostics"))
         self.create_subscription(JointTrajectory, wire.reference_topic(k, ns),
@@ -264,51 +204,19 @@ class SegmentControllerNode(Node):
         #: rate, measurement), answered when such a window arrives
         self.waiting_state: tuple | None = None
         self.driver = DriverWatch(self, wire.state_topic(k, ns), ns)
+        self.command_readers = declare_typed(self, "command_readers", -1,
+                                             "an integer >= -1 (-1: the driver, and the "
+                                             "recorder when one is on the graph)")
+        if self.command_readers < -1:
+            raise ParameterError("command_readers", f"expected an integer >= -1, got "
+                                                    f"{self.command_readers}")
+        self.readers_wait_start: float | None = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f"segment {k}: nodes {self.nodes[0]}..{self.nodes[-1]}, {gains}, law "
             f"{self.controller.law_build}"
             + ("" if self.deadline is None else
                f", answers due within {1e3 * self.deadline.deadline_s:g} ms (real time)"))
-
-    def _declare_law_options(self) -> LawOptions | None:
-        """What the controller knows of its actuators and whether it adapts its feedforward
-        (segment_controller.law.LawOptions): ``actuator_lag`` s, ``lag_inversion``,
-        ``max_force`` N, ``max_moment`` N m, ``adaptation_time`` s; all 0 (the default): no
-        options, the law as before."""
-        values = {"actuator_lag": declare_typed(self, "actuator_lag", 0.0, "a number >= 0 (s)"),
-                  "lag_inversion": declare_typed(self, "lag_inversion", "full"),
-                  "max_force": declare_typed(self, "max_force", 0.0, "a number >= 0 (N)"),
-                  "max_moment": declare_typed(self, "max_moment", 0.0, "a number >= 0 (N m)"),
-                  "adaptation_time": declare_typed(self, "adaptation_time", 0.0,
-                                                   "a number >= 0 (s)")}
-        try:
-            options = LawOptions(**values)
-        except ValueError as exc:
-            # LawOptions names the field at fault ("LawOptions.<name> must ..."): name that key
-            key = next((k for k in values if f"LawOptions.{k} " in str(exc)), "/".join(values))
-            raise ParameterError(key, str(exc)) from None
-        return None if options == LawOptions(lag_inversion=options.lag_inversion) else options
-
-    def _declare_estimator(self, segment) -> SegmentEstimator | None:
-        """``estimator`` (default false: the state is used as it comes, full sensing with rates
-        only) and its EstimatorSettings fields (defaults: EstimatorSettings()). With it the node
-        takes sparse channels, states without rates and gaps (a dropped sample: empty names)."""
-        on = declare_typed(self, "estimator", False)
-        base = EstimatorSettings()
-        values = {name: declare_typed(self, name, getattr(base, name), expected)
-                  for name, expected in (("filter_time_constant", "a number >= 0 (s)"),
-                                         ("curvature_filter_time_constant", "a number >= 0 (s)"),
-                                         ("bandwidth_memory", "a number >= 0 (s)"),
-                                         ("spatial_terms", "an integer >= 0"),
-                                         ("use_measured_rates", ""),
-                                         ("noise_memory", "a number >= 0 (s)"),
-                                         ("curvature_noise_share", "a number >= 0"),
-                                         ("filter_noise_share", "a number >= 0"))}
-        try:
-            settings = EstimatorSettings(**values)
-        except ValueError as exc:
-            raise ParameterError("estimator parameters", str(exc)) from None
-        return SegmentEstimator(segment, settings) if on else None
 
     def _measurement(self, msg: JointState):
         """(t, SegmentMeasurement or None for a gap) of a state, for the estimator.
@@ -341,6 +249,21 @@ class SegmentControllerNode(Node):
         """States dropped because their tag does not verify."""
         return self.rejections.counts[intake.UNTAGGED]
 
+    def _publish_status(self, level: bytes, message: str, values: dict) -> None:
+        """One status of this controller on /diagnostics, stamped with the newest state
+        answered, signed with the segment key."""
+        msg = DiagnosticArray()
+        if self.last_stamp_ns is not None:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = wire.split_nanoseconds(
+                self.last_stamp_ns)
+        msg.status = [DiagnosticStatus(
+            level=level, name=f"soft_arm/{NODE_NAME}_{self.segment_index}", message=message,
+            hardware_id=f"{NODE_NAME}_{self.segment_index}",
+            values=[KeyValue(key=key, value=str(v)) for key, v in values.items()])]
+        if self.key is not None:
+            sign_diagnostics(self.key, msg)
+        self.diagnostics_pub.publish(msg)
+
     def publish_rejections(self, now: float, final: bool = False) -> None:
         """The rejection counts on /diagnostics (signed with the segment key), when they grew
         and REJECTIONS_PERIOD_S passed since the last report, or at exit (``final``)."""
@@ -351,24 +274,13 @@ class SegmentControllerNode(Node):
         self.next_rejections_report = now + REJECTIONS_PERIOD_S
         self.rejections.published()
         values = self.rejections.as_values(REJECTION_KINDS)
-        msg = DiagnosticArray()
-        if self.last_stamp_ns is not None:
-            msg.header.stamp.sec, msg.header.stamp.nanosec = wire.split_nanoseconds(
-                self.last_stamp_ns)
-        msg.status = [DiagnosticStatus(
-            level=DiagnosticStatus.WARN, name=f"soft_arm/{NODE_NAME}_{self.segment_index}",
-            message=f"{values['rejected_messages']} messages rejected"
-                    + (" (final)" if final else ""),
-            hardware_id=f"{NODE_NAME}_{self.segment_index}",
-            values=[KeyValue(key=key, value=str(v)) for key, v in values.items()])]
-        if self.key is not None:
-            sign_diagnostics(self.key, msg)
-        self.diagnostics_pub.publish(msg)
+        self._publish_status(DiagnosticStatus.WARN, f"{values['rejected_messages']} messages "
+                             f"rejected" + (" (final)" if final else ""), values)
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
-            trajectory = _Trajectory(msg, self.nodes, self.key)
-        except _Untagged as exc:
+            trajectory = ReferenceWindow(msg, self.nodes, self.key)
+        except UntaggedWindow as exc:
             self._rejected(intake.UNTAGGED, f"rejected reference: {exc}")
             return
         except (WireError, ValueError) as exc:
@@ -383,9 +295,7 @@ class SegmentControllerNode(Node):
                     f" s), a replay"))
                 return
             self.freshness.accept("reference", start)
-        answered = -1 if self.last_stamp_ns is None else self.last_stamp_ns
-        held = [w for w in self.trajectories if int(w.t_ns[-1]) >= answered]
-        self.trajectories = held[-(MAX_WINDOWS - 1):] + [trajectory]
+        self.windows.add(trajectory, -1 if self.last_stamp_ns is None else self.last_stamp_ns)
         waiting, self.waiting_state = self.waiting_state, None
         if waiting is not None:
             # the newest state came before the window that covers it: answer it now (a
@@ -396,6 +306,55 @@ class SegmentControllerNode(Node):
         if not self.reference_received.done():
             self.reference_received.set_result(True)
 
+    def _on_set_parameters(self, parameters):
+        """A live retune (``ros2 param set``, segment_controller.ros.parameters.retune): the
+        law uses the new gains from the next state on; said in the log and on /diagnostics
+        (recorded; /parameter_events carries the change too)."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        before = self.controller.gains
+        gains, reason = retune(before, [(p.name, p.value) for p in parameters])
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        if gains != before:
+            self.controller.set_gains(gains)
+            t = ("the start" if self.last_stamp_ns is None
+                 else f"t = {self.last_stamp_ns / 1e9:.6f} s")
+            old, new = asdict(before), asdict(gains)
+            said = ", ".join(f"{k} {old[k]:g} -> {new[k]:g}" for k in new if new[k] != old[k])
+            self.get_logger().info(f"segment {self.segment_index}: gains set after {t}: {said}")
+            self._publish_status(DiagnosticStatus.OK, f"gains set: {said}", {
+                "gains_set_after_t_s": -1.0 if self.last_stamp_ns is None
+                else self.last_stamp_ns / 1e9, **new})
+        return SetParametersResult(successful=True)
+
+    def expected_command_readers(self) -> int:
+        """Readers of the command topic to be matched before the first answer: a volatile
+        writer's samples published before a reader matched never reach it, and a recorder that
+        misses a restarted controller's first command holds a lockstep driver back."""
+        if self.command_readers >= 0:
+            return self.command_readers
+        recorder = self.count_publishers(self.params.namespace + wire.RECORDER_ACK_SUFFIX) > 0
+        return 2 if recorder else 1
+
+    def command_readers_matched(self, now: float) -> bool:
+        """Whether the command writer has matched its expected readers; after
+        COMMAND_READERS_WAIT_S with at least one matched, go on (a stranger's recorder/ack
+        publisher must not keep the segment silent) and say so."""
+        matched = self.pub.get_subscription_count()
+        expected = self.expected_command_readers()
+        if matched >= expected:
+            return True
+        if self.readers_wait_start is None:
+            self.readers_wait_start = now
+        if matched >= 1 and now - self.readers_wait_start > COMMAND_READERS_WAIT_S:
+            self.get_logger().warning(
+                f"segment {self.segment_index}: {matched} of {expected} command readers matched "
+                f"after {COMMAND_READERS_WAIT_S:g} s: answering; a reader matched later misses "
+                f"the commands before it")
+            return True
+        return False
+
     def subscribe_state(self) -> None:
         """Subscribe to the own state topic: called once the reference is held, so a simulator
         that sees this subscription matched knows the controller can answer step 0."""
@@ -404,13 +363,6 @@ class SegmentControllerNode(Node):
                 JointState, wire.state_topic(self.segment_index, self.params.namespace),
                 self._guard(self._on_state_bytes),
                 qos_profile("state", wire.ACTING_READER_DEPTH), raw=True)
-
-    def _lookup(self, t_ns: int) -> SegmentReference | None:
-        for trajectory in reversed(self.trajectories):
-            i = trajectory.index(t_ns)
-            if i is not None:
-                return trajectory.sample(i)
-        return None
 
     def _restart_law(self, reference: SegmentReference, t_ns: int) -> None:
         """Start (or rejoin) on this sample: the BDF reference history at rest on its reference
@@ -529,11 +481,11 @@ class SegmentControllerNode(Node):
         node, or the estimator's ``measurement`` (None: a gap); publish the command."""
         t = t_ns / 1e9
         taken_up = time.monotonic()
-        now = self._lookup(t_ns)
+        now = self.windows.lookup(t_ns)
         nxt = None
         dt_ns = wire.seconds_to_nanoseconds(self.controller.segment.dt)
         if now is not None:
-            nxt = self._lookup(t_ns + dt_ns)
+            nxt = self.windows.lookup(t_ns + dt_ns)
         if now is None or nxt is None:
             self.waiting_state = (t_ns, strain, rate, measurement)
             self.skipped += 1
@@ -547,7 +499,8 @@ class SegmentControllerNode(Node):
         self.no_reference_said = False
         self.waiting_state = None
         try:
-            if self.last_stamp_ns is None or abs(t_ns - self.last_stamp_ns - dt_ns) > STAMP_TOLERANCE_NS:
+            if (self.last_stamp_ns is None
+                    or abs(t_ns - self.last_stamp_ns - dt_ns) > STAMP_TOLERANCE_NS):
                 self._restart_law(now, t_ns)
             in_time = self.deadline is None or not self._late(t, taken_up)
             if self.estimator is None:
@@ -601,7 +554,16 @@ def main(argv: list[str] | None = None) -> int:
                       file=sys.stderr, flush=True)
                 gone.set_result(True)
 
-        if spin_until(executor, node.reference_received, between=watch, stop=stop):
+        readers = Future()
+
+        def watch_readers() -> None:
+            watch()
+            if gone.done() or node.command_readers_matched(time.monotonic()):
+                readers.set_result(not gone.done())
+
+        if (spin_until(executor, node.reference_received, between=watch, stop=stop)
+                and spin_until(executor, readers, between=watch_readers, stop=stop,
+                               slice_s=0.02) and readers.result()):
             freeze_heap()
             node.subscribe_state()
             spin_until(executor, gone, between=watch, stop=stop)

@@ -5,7 +5,8 @@
 
 The subscriptions and publication of segment_controller.ros.controller_node with the same QoS:
 ``<ns>/segment_<k>/state``, ``<ns>/segment_<k>/reference`` (nobody publishes one in the floor),
-the driver's heartbeat (no ``/clock``: the real controllers run without sim time) (DriverWatch); it publishes
+the driver's heartbeat (no ``/clock``: the real controllers run without sim time) (DriverWatch);
+it publishes
 ``<ns>/segment_<k>/command``. As the real controller's hot path, the state is taken raw (CDR
 bytes) and the command published as bytes: built once (the segment's actuation names, zero
 effort), stamped with the state's stamp bytes; an exact repeat is skipped, as the real

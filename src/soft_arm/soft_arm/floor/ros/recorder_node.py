@@ -29,7 +29,7 @@ from std_msgs.msg import Int64
 from arm_interface import wire
 from arm_interface.config import ParameterError
 from arm_interface.ros_params import (DRIVER_ALIVE_SUFFIX, DriverWatch, declare_typed,
-                                      leased_qos, spin_until)
+                                      leased_qos, resolve_namespace, spin_until)
 from arm_interface.ros_wire import qos_profile
 from cosserat_sim.ros.bag_writer import message_class
 from cosserat_sim.ros.recorder_node import RECORD_DEPTH
@@ -47,8 +47,7 @@ class TwinRecorder(Node):
 
     def __init__(self) -> None:
         super().__init__("recorder")
-        self.ns = wire.normalize_namespace(declare_typed(self, "namespace",
-                                                         wire.DEFAULT_NAMESPACE))
+        self.ns = resolve_namespace(self, declare_typed(self, "namespace", ""))
         n_segments = declare_typed(self, "arm.n_segments", 8, "an integer >= 1")
         self.discovery_period = declare_typed(self, "discovery_period", 0.2, "a number > 0 (s)")
         if n_segments < 1:
