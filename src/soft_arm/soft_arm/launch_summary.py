@@ -28,6 +28,23 @@ STARTED_MARGIN_S = 0.25
 _PLAIN_ERROR = re.compile(r"^(?:[\w./-]+: )?error: (.*)$")
 
 
+def bag_has_states(bag: Path | None, namespace: str) -> bool:
+    """Whether the closed bag at ``bag`` (its metadata.yaml) holds a state sample of the arm."""
+    import yaml
+
+    from arm_interface import wire
+
+    try:
+        info = yaml.safe_load((Path(bag) / "metadata.yaml").read_text())
+        topics = info["rosbag2_bagfile_information"]["topics_with_message_count"]
+        prefix = wire.normalize_namespace(namespace) + "/"
+        return any(name.startswith(prefix) and name.endswith("/state")
+                   and wire.parse_segment_topic(name) is not None and t["message_count"] > 0
+                   for t in topics for name in [t["topic_metadata"]["name"]])
+    except (OSError, TypeError, KeyError, AttributeError, yaml.YAMLError):
+        return False
+
+
 def first_error_line(log: Path, warnings: bool = True,
                      since: float | None = None) -> tuple[float, str] | None:
     """(stamp s, line) of the first ERROR (and, with ``warnings``, WARN) line a node logged at

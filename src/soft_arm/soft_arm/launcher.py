@@ -327,7 +327,7 @@ class Launch:
     def _summary(self, view, sim: Child, failures: list[Child], stalled: str | None,
                  untagged: str | None, startup_failed: bool, bag: Path | None, n_segments: int,
                  n_steps: int, authenticated: bool, wall: float, logs: Path) -> LaunchResult:
-        from .launch_summary import RunEnd, summarize
+        from .launch_summary import RunEnd, bag_has_states, summarize
 
         s = self.s
         sim_code = sim.proc.returncode if sim is not None else None
@@ -358,7 +358,10 @@ class Launch:
             code = exit_codes.EXIT_DRIVER_FAILED
         else:
             code = exit_codes.EXIT_OK
-        never_started = startup_failed or (not view.started and code != 0)
+        # a run that ended within its first moments may be over before the monitor heard it:
+        # states in the bag say it started all the same
+        never_started = startup_failed or (not view.started and code != 0
+                                           and not bag_has_states(bag, s.namespace))
         if self.interrupted or untagged is not None or never_started:
             for line in details:
                 self._say(line)
