@@ -49,7 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import exit_codes
-from .launch_children import STALLED_STOP, Child, Children, exit_text, tail
+from .launch_children import STALLED_STOP, Child, Children, ends_within, exit_text, tail
 from .launch_settings import (CONTROLLER_MODULE, MODES, PACKAGES, RECORDER_MODULE,  # noqa: F401
                               REFERENCE_MODULE, SCENARIOS, SIMULATOR_MODULE, LaunchSettings,
                               check_settings, child_pythonpath, keyed_env, node_commands,
@@ -63,6 +63,9 @@ SILENT_START_MARGIN_S = 30.0
 #: s a driver that gave its last status (finished, failed, stopped) is given to exit, and one
 #: that published its last step may be silent (its statuses may not be believed: unsigned)
 ENDING_GRACE_S = 15.0
+#: s a recorder is given to close its bag by itself after the driver ended (it does once the
+#: driver is gone from the graph for 1.2 s)
+RECORDER_DRAIN_S = 4.0
 #: s a node that exited cleanly is given to be followed by the driver (it saw the driver go)
 FOLLOW_S = 2.0
 
@@ -307,10 +310,17 @@ class Launch:
         finally:
             if stalled is not None and sim is not None:
                 self.procs.stop([sim], STALL_TERM_GRACE_S, STALLED_STOP)
+            recorder = [c for c in self.children if c.name == "recorder"]
             order = ([sim] if sim is not None else []) + \
-                [c for c in self.children if c.name not in ("simulator", "recorder")] + \
-                [c for c in self.children if c.name == "recorder"]
+                [c for c in self.children if c.name not in ("simulator", "recorder")]
             self.stop([c for c in order if c is not None])
+            if recorder and not self.interrupted and sim is not None \
+                    and sim.proc.returncode is not None:
+                # it closes the bag itself once the driver is gone, after taking in what its
+                # readers still hold (the driver's last status among it); a stop now could cut
+                # that off on a loaded machine
+                ends_within(recorder[0].proc, RECORDER_DRAIN_S)
+            self.stop(recorder)
             if monitor is not None:
                 # the driver's last status may trail its exit
                 if sim is not None and sim.proc.returncode == 0 and not monitor.view.finished:
