@@ -406,9 +406,8 @@ class StopSignal:
     ``rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)``): the first signal sets
     ``requested`` (the node finishes its work and exits 0); ``hard_exit_s`` after the first,
     a timer ends the process with ``os._exit`` whatever it is doing (a node must never outlive
-    its launcher's stop: seen twice in 31 launches before this). Later signals are ignored: the
-    parent-death signal (die_with_parent) was seen to arrive twice. ``done()`` is spin_until's
-    ``future``-like check."""
+    its launcher's stop). Later signals are ignored: the parent-death signal (die_with_parent)
+    can arrive twice. ``done()`` is spin_until's ``future``-like check."""
 
     def __init__(self, hard_exit_s: float = 5.0, code: int = 0):
         import signal
@@ -506,9 +505,9 @@ def _watch_parent(parent: int) -> None:
 
 def freeze_heap() -> None:
     """Move every object alive now out of the garbage collector's sight (``gc.freeze``): call
-    once a node holds its long-lived state (arm, reference, templates), before the run. A
-    controller profiled mid-run spent 38 % of its samples in ``gc_collect_main`` traversing
-    objects that live for the whole run; per-step garbage is still collected."""
+    once a node holds its long-lived state (arm, reference, templates), before the run, so the
+    collector's passes on the per-step path do not traverse objects that live for the whole
+    run; per-step garbage is still collected."""
     import gc
 
     gc.collect()
@@ -522,9 +521,9 @@ def close_node(node, stop: "StopSignal | None" = None, executor=None, code: int 
     EventsExecutor still holds can crash the process, ros2/rclpy#1644), then the node and the
     context go. ``node`` None (the constructor failed): only the context.
 
-    A teardown that takes longer than ``hard_exit_s`` (seen once in ~40 runs of the DDS-floor
-    twins: a process stuck inside rclpy's teardown) writes every thread's stack to stderr and
-    ends the process with ``code``: a node whose work is done never lingers."""
+    A teardown that takes longer than ``hard_exit_s`` (a process can get stuck inside rclpy's
+    teardown) writes every thread's stack to stderr and ends the process with ``code``: a node
+    whose work is done never lingers."""
     import os
     import threading
 
