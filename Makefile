@@ -17,10 +17,10 @@ PACKAGING := $(wildcard $(foreach p,$(PACKAGES),src/$(p)/setup.py src/$(p)/setup
 # development ranges lie above). tests/conftest.py walks on from this id for each test.
 ROS_DOMAIN ?= $$(( RANDOM % 40 + 1 ))
 ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(ROS_DOMAIN)
-# `make test TESTS=tests/test_config.py` runs a subset
+# `make test TESTS=tests/ros/test_config.py` runs a subset; `make test-fast` the unit tier only
 TESTS ?= tests
 
-.PHONY: venv test lint demo bench reproduce constraints clean distclean
+.PHONY: venv test test-fast lint demo bench reproduce constraints clean distclean
 
 # the controllers' law compiled ahead of time (segment_controller.law_kernel): a controller
 # process then starts without importing numba; without a C compiler it says so and the
@@ -61,6 +61,11 @@ $(STAMP): requirements.txt requirements-constraints.txt $(PACKAGING)
 test: venv
 	$(VENV)/bin/ruff check src tests
 	$(ROS_ENV) $(PY) -m pytest $(TESTS) -q
+
+# tests/unit: no DDS, no child process (tests/unit/conftest.py refuses both); tests/ros: the rest
+test-fast: venv
+	$(VENV)/bin/ruff check src tests
+	$(PY) -m pytest tests/unit -q
 
 lint: venv
 	$(VENV)/bin/ruff check src tests

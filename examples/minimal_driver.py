@@ -14,7 +14,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty, Int64, String
 
-from arm_interface import command_auth, description, ros_params, ros_wire, wire
+from arm_interface import command_auth, description, ros_liveness, ros_params, ros_wire, wire
 from arm_interface.ros_wire import pack_state, qos_profile, stamp_ns, unpack_command
 
 TAU_S = 0.3  #: s, the plant's strain time constant
@@ -62,9 +62,9 @@ class MinimalDriver(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC,
                                               qos_profile("diagnostics"))
         self.alive_pub = self.create_publisher(Empty, ns + wire.DRIVER_ALIVE_SUFFIX,
-                                               ros_params.driver_alive_qos())  # 1 s lease
+                                               ros_liveness.driver_alive_qos())  # 1 s lease
         self.create_subscription(Int64, ns + wire.RECORDER_ACK_SUFFIX, self.ack,
-                                 ros_params.leased_qos())
+                                 ros_liveness.leased_qos())
         self.create_timer(wire.DRIVER_HEARTBEAT_PERIOD_S, lambda: self.alive_pub.publish(Empty()))
         self.create_timer(0.5, lambda: self.started and self.exit_code is None and self.status(
             WARN if self.failed else OK, "running"))

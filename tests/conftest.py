@@ -85,3 +85,20 @@ def ros_env(ros_domain_id: int) -> dict[str, str]:
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return REPO_ROOT
+
+
+TIERS = {"unit": "no DDS and no child process (tests/unit; `make test-fast`)",
+         "ros": "real processes, DDS between them (tests/ros)"}
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    for name, text in TIERS.items():
+        config.addinivalue_line("markers", f"{name}: {text}")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Each test is marked with its folder's tier (``-m unit`` / ``-m ros``)."""
+    for item in items:
+        tier = Path(str(item.path)).parent.name
+        if tier in TIERS:
+            item.add_marker(tier)

@@ -68,12 +68,13 @@ class EditableDataDistribution(Distribution):
 setup(
     name=PACKAGE,
     version=VERSION,
-    description="soft-arm: arm description, presets, wire contract",
+    description="soft-arm: arm description, presets, wire contract, rosbag2 MCAP bags",
     license="Apache-2.0",
     python_requires=">=3.11",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
+    package_data={PACKAGE: ["node_parameters.json"]},  # the nodes' --help (node_help.py)
     data_files=DATA_FILES,
-    install_requires=['numpy', 'scipy', 'pyyaml'],
+    install_requires=['numpy', 'scipy', 'pyyaml', 'mcap'],
     zip_safe=False,
     entry_points={"console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]},
     cmdclass={"install_data": InstallData},

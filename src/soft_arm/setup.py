@@ -5,9 +5,9 @@ setup.cfg there, so the same executables also ship as wrappers in lib/<pkg> via 
 Either way `ros2 run <pkg> <exe>` finds them once the prefix is on AMENT_PREFIX_PATH
 (DESIGN.md section 7).
 """
-from glob import glob
 import os
 import xml.etree.ElementTree as ET
+from glob import glob
 
 from setuptools import find_packages, setup
 from setuptools.dist import Distribution

@@ -8,7 +8,7 @@ array lengths of a segment never change during a run, so a node builds the messa
 (``JointStateEncoder``) and patches stamp, frame_id and values in place, and it reads the
 values of a received message as numpy views on the bytes (``decode_joint_state``). The bytes are
 the standard message: ``rclpy.serialization.deserialize_message`` and every ROS tool read them,
-and tests/test_cdr.py checks them byte for byte against rclpy's serializer (but for padding
+and tests/unit/test_cdr.py checks them byte for byte against rclpy's serializer (but for padding
 bytes, which rclpy leaves uninitialized and this module writes as zeros).
 
 Layout (XCDR1 as Fast DDS writes it): a 4-byte encapsulation header (``00 01 00 00``: plain

@@ -261,7 +261,7 @@ def _lowest_generalized_eigenvalue(stiffness: np.ndarray, mass: np.ndarray) -> f
     eigenvalue of L^-1 M L^-T, L L^T = K. The largest eigenvalue of the inverse problem carries
     a rounding error relative to itself; the smallest of the direct one (scipy.linalg.eigh's)
     one relative to the largest, which the beam's spread of 1e8 makes 8e-9 here against 1e-12
-    (the Rayleigh quotient of inverse iteration is the reference; tests/test_config.py). And
+    (the Rayleigh quotient of inverse iteration is the reference; tests/ros/test_config.py). And
     scipy.linalg cost every node process 0.43 CPU s to import at start-up."""
     lower = np.linalg.cholesky(stiffness)
     half = np.linalg.solve(lower, mass)  # L^-1 M; its transpose is M L^-T (M symmetric)

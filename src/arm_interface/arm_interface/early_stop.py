@@ -6,7 +6,7 @@ with a traceback from deep inside an import. A node module calls ``stop_quietly_
 before its heavy imports; it acts only in the process the node is the entry of (``python -m
 <module>`` or its console script), never in a process that merely imports the module (a test);
 a package the node's module sits in calls it too when its own imports are heavy.
-The node's main() replaces the handlers with arm_interface.ros_params.StopSignal once it runs.
+The node's main() replaces the handlers with arm_interface.ros_lifecycle.StopSignal once it runs.
 
 Imports nothing beyond the standard library.
 """

@@ -266,7 +266,7 @@ class QosSpec:
     depth: int
     #: "system_default" | "automatic"; with "automatic" a reader demands a writer lease of at
     #: most ``lease_s`` (s). ros_wire.qos_profile does not apply these two: the leased profiles
-    #: are built by arm_interface.ros_params.leased_qos / driver_alive_qos.
+    #: are built by arm_interface.ros_liveness.leased_qos / driver_alive_qos.
     liveliness: str = "system_default"
     lease_s: float = 0.0
 

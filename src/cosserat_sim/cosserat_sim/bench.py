@@ -18,7 +18,7 @@ import numpy as np
 
 from arm_interface.description import ArmDescription, Environment, Material, section_properties
 
-from . import kernel as K
+from .kernel_sweep import sweep
 from .simulator import RodSimulator
 
 #: Kelvin-Voigt damping time of the Till cantilever benchmark (s): B = tau K. Till's example
@@ -96,7 +96,7 @@ def _sweep_us(sim: RodSimulator, n_calls: int = 300) -> float:
     for _ in range(5):
         t0 = time.perf_counter()
         for _ in range(n_calls):
-            K.sweep(z, sim._sd, sim._prm, sim._n, True, sim._xs, sim._ys, sim._work, res)
+            sweep(z, sim._sd, sim._prm, sim._n, True, sim._xs, sim._ys, sim._work, res)
         best = min(best, time.perf_counter() - t0)
     return 1e6 * best / n_calls
 

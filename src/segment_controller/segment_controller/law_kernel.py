@@ -7,10 +7,11 @@ rate of the next reference and the actuation, with the sections of the measured 
 passed in, formed by numpy's einsum as the Python law does: its summation order depends on the
 memory layout, so a compiled sum would differ in the last bit). Its arithmetic is
 the Python law's operation for operation, in the same order, without fastmath (no reassociation,
-no fused multiply-add), so both backends give the same floats: tests/test_law_kernel.py holds
-them to bit equality, per call and over closed-loop runs. The history's bookkeeping, the
-reference checks and the restarts stay in law.py, which calls this only when the history is in
-its steady state (its newest sample is the one at t_i).
+no fused multiply-add), so both backends give the same floats: tests/ros/test_law_kernel.py holds
+them to bit equality, per call and over closed-loop runs. The history's bookkeeping
+(reference_history.py), the reference checks (law_inputs.py) and the restarts stay in Python;
+law.py calls this only when the history is in its steady state (its newest sample is the one at
+t_i).
 
 Two ways to compile it (``load``):
 

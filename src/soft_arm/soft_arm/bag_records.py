@@ -32,8 +32,8 @@ def messages(bag: Path, skips: Skips):
     import yaml
     from rclpy.serialization import deserialize_message
 
+    from arm_interface.bag_writer import BagError, _bag_file, _Scan, _scan, message_class
     from arm_interface.config import parse_yaml
-    from cosserat_sim.ros.bag_writer import BagError, _bag_file, _scan, _Scan, message_class
 
     bag_dir, mcap_file = _bag_file(bag)
     has_metadata = True

@@ -202,7 +202,7 @@ def _decode(bag: Path, ns: str, skips: Skips):
 def read_series(bag: Path, namespace: str = wire.DEFAULT_NAMESPACE) -> BagSeries:
     """Rebuild the run's time series from a rosbag2 MCAP bag directory (or its .mcap file).
 
-    Raises BagError (cosserat_sim.ros.bag_writer) when the path is not a bag at all and
+    Raises BagError (arm_interface.bag_writer) when the path is not a bag at all and
     ValueError when the bag holds no well-formed state with a sensed channel; everything else is
     skipped and counted.
     """

@@ -11,7 +11,7 @@ over a long lockstep soak.
 ``--system-only`` (under 3 min on the 2-core machine): the floor, the lockstep runs, their
 ratios, both in-process rates and ``rod_step_us``, side by side in one run. ``--system-parts``
 picks the distributed runs (``--quick --system-parts realtime``: every group of figures with a
-single launch, the smoke run tests/test_bench_cli.py makes).
+single launch, the smoke run tests/ros/test_bench_cli.py makes).
 """
 from __future__ import annotations
 

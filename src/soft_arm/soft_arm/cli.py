@@ -29,7 +29,7 @@ COMMANDS: dict[str, Command] = {
                          "reproduce the paper's scenarios and figures"),
     "launch": Command("soft_arm.launcher", "main", "start the ROS 2 nodes of a scenario"),
     "report": Command("soft_arm.report", "main", "summarize a finished run or a recorded bag"),
-    "repair-bag": Command("cosserat_sim.ros.bag_writer", "repair_main",
+    "repair-bag": Command("arm_interface.bag_writer", "repair_main",
                           "make a bag left by a killed recorder readable"),
     "conformance": Command("soft_arm.conformance", "main",
                            "check an arm or driver against the wire contract"),

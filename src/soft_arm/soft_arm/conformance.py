@@ -27,7 +27,7 @@ key (``states_tagged``); ``authenticate=False`` (``--insecure``) gives no key an
 Checks are named (``CHECKS``); each passes or fails with a one-line reason. ``run_conformance``
 returns a :class:`ConformanceReport`; ``main`` prints its table, then, if any check failed, the
 first failing rule in one line, and exits 1. What is received is judged without ROS in
-soft_arm.conformance_checks and soft_arm.conformance_contract.
+soft_arm.conformance_checks, soft_arm.conformance_states and soft_arm.conformance_contract.
 """
 from __future__ import annotations
 
@@ -50,13 +50,33 @@ from arm_interface import command_auth, wire
 from arm_interface.config import load_arm
 
 from .conformance_checks import (  # noqa: F401 - CHECKS, CheckResult... re-exported (tests, users)
-    BAD_KINDS, BAD_SEGMENTS, CHECKS, DELAY_S, DELAY_STEP, DIAGNOSTIC_KEYS, SILENT_SEGMENT,
-    STAMP_TOLERANCE_NS, CheckResult, ConformanceReport, evaluate, rejections, reported_failed,
-    state_layout_problem)
-from .conformance_contract import (FIRST_STATE_S, description_result, heartbeat_result,
-                                   realtime_result)
+    BAD_KINDS,
+    BAD_SEGMENTS,
+    CHECKS,
+    DELAY_S,
+    DELAY_STEP,
+    DIAGNOSTIC_KEYS,
+    SILENT_SEGMENT,
+    STAMP_TOLERANCE_NS,
+    CheckResult,
+    ConformanceReport,
+    evaluate,
+    rejections,
+    reported_failed,
+)
+from .conformance_contract import (
+    FIRST_STATE_S,
+    description_result,
+    heartbeat_result,
+    realtime_result,
+)
 from .conformance_harness import (  # noqa: F401 - re-exported (tests, users)
-    CONTROLLER_NODE, RECORDER_NODE, Harness, _State)
+    CONTROLLER_NODE,
+    RECORDER_NODE,
+    Harness,
+    _State,
+)
+from .conformance_states import state_layout_problem  # noqa: F401 - re-exported (tests, users)
 
 #: a command line starting the simulator node with this interpreter
 DEFAULT_DRIVER = f"{shlex.quote(sys.executable)} -m cosserat_sim.ros.simulator_node"

@@ -20,16 +20,27 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile
-from rclpy.qos import ReliabilityPolicy
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty, Int64, Int64MultiArray, String
 
 from arm_interface import command_auth, wire
-from arm_interface.ros_wire import (WireError, pack_command, qos_profile, stamp_ns,
-                                    time_msg_from_ns, unpack_state)
+from arm_interface.ros_wire import (
+    WireError,
+    pack_command,
+    qos_profile,
+    stamp_ns,
+    time_msg_from_ns,
+    unpack_state,
+)
 
 from .conformance_checks import BAD_KINDS, BAD_SEGMENTS, DELAY_S, DELAY_STEP, SILENT_SEGMENT
 from .conformance_contract import AUTH_SEGMENT, AUTH_STEP, STALL_S, stall_step

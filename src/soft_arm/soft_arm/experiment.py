@@ -29,8 +29,14 @@ from cosserat_sim.simulator import RodSimulator
 from reference_gen.scenarios import DEFAULT_RAMP_TIME, SCENARIOS, SegmentReference, get_scenario
 from reference_gen.sources import KINDS as SOURCE_KINDS
 from segment_controller.estimation import EstimatorSettings, SegmentEstimator
-from segment_controller.law import (DEFAULT_GAINS, GAIN_PRESETS, LAW_BACKENDS, ControlGains,
-                                    LawOptions, SegmentController)
+from segment_controller.law import (
+    DEFAULT_GAINS,
+    GAIN_PRESETS,
+    LAW_BACKENDS,
+    ControlGains,
+    LawOptions,
+    SegmentController,
+)
 
 from .metrics import default_settling_time, scored_metrics
 

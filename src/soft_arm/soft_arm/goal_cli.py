@@ -87,8 +87,8 @@ def goal_message(args, stamp_ns: int):
     if args.shape is not None:
         if args.position or args.orientation:
             raise GoalInputError("--shape takes no X Y Z or --orientation")
-        from nav_msgs.msg import Path as PathMsg
         from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Path as PathMsg
 
         msg = PathMsg()
         _header(msg.header, stamp_ns, wire.BASE_FRAME)

@@ -180,7 +180,7 @@ class WireMonitor:
         from std_msgs.msg import Empty
 
         from arm_interface import command_auth, wire
-        from arm_interface.ros_params import DRIVER_ALIVE_SUFFIX, driver_alive_qos
+        from arm_interface.ros_liveness import DRIVER_ALIVE_SUFFIX, driver_alive_qos
         from arm_interface.ros_wire import qos_profile
         from arm_interface.wire_bytes import TagCheck
 

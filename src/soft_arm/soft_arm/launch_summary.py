@@ -227,8 +227,9 @@ def summarize(s, end: RunEnd, bag: Path | None, n_segments: int, n_steps: int,
 
     lines: list[str] = list(details)  # said after the reason, which leads
     view = end.view
-    finished = end.stalled is None and (view.finished or view.step >= view.total > 0) and \
-        end.driver is not None and end.driver.proc.returncode == 0
+    exited_cleanly = end.stalled is None and end.driver is not None and \
+        end.driver.proc.returncode == 0
+    finished = exited_cleanly and (view.finished or view.step >= view.total > 0)
     lacking: list[str] = []
     metrics = report_dir = None
     report_failed = False
@@ -236,6 +237,18 @@ def summarize(s, end: RunEnd, bag: Path | None, n_segments: int, n_steps: int,
     if have_bag and finished:
         lacking = check_complete(bag, n_segments, n_steps, s.namespace, s.mode,
                                  s.driver is not None, lines.append)
+    elif have_bag and exited_cleanly and view.failed is None and view.stopped is None:
+        # the monitor takes what its readers hold a few times a second; a driver that ends
+        # between two takes may be gone (its samples with it) before the last: the bag,
+        # which the recorder closed after the driver, says whether the run got to its end
+        heard: list[str] = []
+        if not check_complete(bag, n_segments, n_steps, s.namespace, s.mode,
+                              s.driver is not None, heard.append):
+            finished = True
+            lines.append(f"the driver's final status was not heard here (last step seen: "
+                         f"{max(view.step, 0)}); it exited 0 and the bag holds the whole run")
+            view.step = max(view.step, view.total)
+            lines += heard
     if have_bag and s.report:
         from .driver_auth import record_authentication
         from .report import write_report

@@ -50,10 +50,24 @@ from pathlib import Path
 
 from . import exit_codes
 from .launch_children import STALLED_STOP, Child, Children, ends_within, exit_text, tail
-from .launch_settings import (CONTROLLER_MODULE, MODES, PACKAGES, RECORDER_MODULE,  # noqa: F401
-                              REFERENCE_MODULE, SCENARIOS, SIMULATOR_MODULE, LaunchSettings,
-                              check_settings, child_pythonpath, keyed_env, node_commands,
-                              build_parser, resolve_settings, ros_args, settings_from_args)
+from .launch_settings import (  # noqa: F401
+    CONTROLLER_MODULE,
+    MODES,
+    PACKAGES,
+    RECORDER_MODULE,
+    REFERENCE_MODULE,
+    SCENARIOS,
+    SIMULATOR_MODULE,
+    LaunchSettings,
+    build_parser,
+    check_settings,
+    child_pythonpath,
+    keyed_env,
+    node_commands,
+    resolve_settings,
+    ros_args,
+    settings_from_args,
+)
 
 #: s a stalled driver is given to act on SIGTERM before SIGKILL (one stopped by SIGSTOP cannot)
 STALL_TERM_GRACE_S = 2.0
@@ -92,11 +106,25 @@ def stall_bound_s(view, command_timeout_s: float) -> float:
     """s of silence after which the driver is taken for stalled: the heartbeat's timeout, as
     every other node takes it; a driver without a heartbeat may be silent through a whole
     lockstep wait for a command, so it gets that wait on top."""
-    from arm_interface.ros_params import DRIVER_HEARTBEAT_TIMEOUT_S
+    from arm_interface.ros_liveness import DRIVER_HEARTBEAT_TIMEOUT_S
 
     if view.beats:
         return DRIVER_HEARTBEAT_TIMEOUT_S
     return DRIVER_HEARTBEAT_TIMEOUT_S + command_timeout_s
+
+
+@dataclass
+class _Plan:
+    """What Launch.run starts from (Launch._prepare)."""
+
+    arm: object  #: the checked ArmDescription
+    resolved: dict  #: the run's resolved settings (duration, ...)
+    n_steps: int
+    lock: object  #: soft_arm.domain_lock.DomainLock, held for the run
+    logs: Path
+    bag: Path | None
+    env: dict[str, str]
+    run_key: str | None
 
 
 class Launch:
@@ -122,7 +150,7 @@ class Launch:
             env["ROS_DOMAIN_ID"] = str(int(self.s.domain_id))
         env["PYTHONPATH"] = child_pythonpath()
         env["PYTHONUNBUFFERED"] = "1"
-        from arm_interface.ros_params import PARENT_PID_ENV
+        from arm_interface.ros_lifecycle import PARENT_PID_ENV
 
         env[PARENT_PID_ENV] = str(os.getpid())  # the children stop when the launcher dies
         return env
@@ -212,7 +240,9 @@ class Launch:
         return (f"the driver stalled: no heartbeat, state or status for {silent:.1f} s "
                 f"{where} (bound {bound:.1f} s)")
 
-    def run(self) -> LaunchResult:
+    def _prepare(self) -> "_Plan":
+        """Every check of the settings, the domain's lock, the output folders and the run key,
+        before any process starts."""
         s = self.s
         if s.scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {s.scenario!r}; expected one of {SCENARIOS}")
@@ -248,6 +278,13 @@ class Launch:
             from .driver_auth import INSECURE_WARNING
 
             print(f"[soft-arm launch] {INSECURE_WARNING}", file=sys.stderr, flush=True)
+        return _Plan(arm, resolved, n_steps, lock, logs, bag, env, run_key)
+
+    def run(self) -> LaunchResult:
+        s = self.s
+        plan = self._prepare()
+        arm, resolved, n_steps, lock = plan.arm, plan.resolved, plan.n_steps, plan.lock
+        logs, bag, env, run_key = plan.logs, plan.bag, plan.env, plan.run_key
         monitor = None
         untagged: str | None = None
         stalled: str | None = None
@@ -391,6 +428,7 @@ class Launch:
         end = RunEnd(sim, list(self.children), view, stalled, failures)
         summary = summarize(s, end, bag, n_segments, n_steps, authenticated, code, self._say,
                             details)
+        result["steps_done"] = max(view.step, 0)  # the bag may show more than was heard
         return LaunchResult(summary.exit_code, report_dir=summary.report_dir,
                             metrics=summary.metrics, error=summary.error, **result)
 

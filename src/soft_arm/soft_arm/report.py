@@ -355,7 +355,7 @@ def write_report(bag: Path, out_dir: Path, namespace: str = wire.DEFAULT_NAMESPA
     metrics.json is written last and atomically, so its presence means the report finished;
     with ``allow_incomplete`` it says ``"complete": false`` and lists what is missing.
     """
-    from cosserat_sim.ros.bag_writer import BagError
+    from arm_interface.bag_writer import BagError
 
     bag, out_dir = Path(bag), Path(out_dir)
     try:

@@ -25,17 +25,17 @@ from *every* segment, and on ``<ns>/recorder/held`` the newest /clock and comman
 segment it has written (cosserat_sim.ros.record_coverage; also at once when one of those comes
 after the states it belongs with); a lockstep simulator does not run more than its
 ``record_window`` ahead of either, so a stalled recorder pauses the run instead of losing
-samples. It counts gaps in each
-state topic's stamps (losses, possible in real-time mode only) and reports them on
-/diagnostics (``soft_arm/recorder``: ``lost_samples``, ``state_samples``) once a second and at
-the end, and on stderr at the end.
+samples. It counts gaps in each state topic's stamps (losses, possible in real-time mode only;
+cosserat_sim.ros.record_sequence) and reports them on /diagnostics (``soft_arm/recorder``:
+``lost_samples``, ``state_samples``) once a second and at the end, and on stderr at the end.
 
 Only the run's own: given the run key (environment SOFT_ARM_RUN_KEY, as `soft-arm launch` does),
 a state or command whose HMAC tag is not its segment's is neither written nor acknowledged, only
 counted (``unauthentic_messages``): another run's tail on the same domain would stall a run's
 acknowledgements (its stamps are newer), and a rogue's commands are not the run's. A genuine
 state or command whose stamp is not newer than the newest recorded on its topic is a replay:
-counted (``replayed_messages``), not written (arm_interface.intake.Freshness). Every callback
+counted (``replayed_messages``), not written (arm_interface.intake.Freshness;
+cosserat_sim.ros.record_filter decides what is the run's own). Every callback
 survives any bytes (arm_interface.intake.guarded; ``malformed_messages``).
 The same holds for what decides how the bag is scored: ``<ns>/scenario`` (the reference node),
 ``<ns>/description`` and ``/diagnostics`` (the simulator) are recorded only when signed with
@@ -65,37 +65,32 @@ import time
 
 import rclpy
 import rclpy.executors
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_msgs.msg import Int64, Int64MultiArray
 
 from arm_interface import command_auth, intake, wire
+from arm_interface.bag_writer import BagError, BagWriter, message_class, offered_qos
 from arm_interface.config import ParameterError
+from arm_interface.ros_lifecycle import StopSignal, close_node, freeze_heap
+from arm_interface.ros_liveness import DRIVER_ALIVE_SUFFIX, DriverWatch, leased_qos
 from arm_interface.ros_params import (
-    DRIVER_ALIVE_SUFFIX,
     EXIT_CONFIG,
-    DriverWatch,
-    StopSignal,
-    close_node,
     declare_typed,
-    resolve_namespace,
     exit_on_config_error,
-    freeze_heap,
-    leased_qos,
+    resolve_namespace,
 )
-from arm_interface.ros_wire import diagnostics_signed_by, qos_profile, sign_diagnostics
+from arm_interface.ros_wire import qos_profile, sign_diagnostics
 from arm_interface.wire_bytes import TagCheck
-from cosserat_sim.ros.bag_writer import BagError, BagWriter, message_class, offered_qos
 from cosserat_sim.ros.record_coverage import RECORDER_HELD_SUFFIX, HeldStamps
+from cosserat_sim.ros.record_filter import RunFilter
+from cosserat_sim.ros.record_sequence import StateSequence
 from cosserat_sim.ros.recorder_spin import spin_until_signal
 from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
-
-#: a state stamp more than this many sample periods after the last is not the driver's next sample
-MAX_GAP = 20
 
 #: The acknowledgement a recorder sends before the first sample: every command publisher is
 #: matched, so the run may start (cosserat_sim.ros.simulator_node waits for it before step 0).
@@ -128,7 +123,9 @@ class RecorderNode(Node):
         if not period > 0.0:
             raise ParameterError("discovery_period", f"expected a number > 0 (s), got {period}")
         documents = [str(d).strip() for d in self.declare_parameter(
-            "documents", list(DOCUMENTS)).value if str(d).strip()]
+            "documents", list(DOCUMENTS), ParameterDescriptor(
+                read_only=True, description="the run's documents to record (scenario, "
+                "description; [''] for none)")).value if str(d).strip()]
         if any(d not in DOCUMENTS for d in documents):
             raise ParameterError("documents", f"expected names among {list(DOCUMENTS)} (or "
                                               f"[''] for none), got {documents}")
@@ -141,25 +138,18 @@ class RecorderNode(Node):
         # domain, a rogue) are counted, not written (arm_interface.command_auth)
         run_key = os.environ.get(command_auth.RUN_KEY_ENV, "")
         try:
-            self.tags = (TagCheck({k: command_auth.segment_key(run_key, k)
-                                   for k in range(1, n_segments + 1)}) if run_key else None)
-            self.document_key = command_auth.document_key(run_key) if run_key else None
+            tags = (TagCheck({k: command_auth.segment_key(run_key, k)
+                              for k in range(1, n_segments + 1)}) if run_key else None)
+            document_key = command_auth.document_key(run_key) if run_key else None
         except ValueError:
             raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
-        self.unauthentic = 0
-        self.replayed = 0
+        self.run_filter = RunFilter(tags, document_key, self.namespace)
         self.malformed = 0
-        self.freshness = intake.Freshness()  # per tagged state and command topic
         self.bag = BagWriter(self.output)
         self._subscriptions_by_topic: dict[str, object] = {}
         self._skipped: set[str] = set()
         self.n_segments = n_segments
-        self.latest_ns = {k: -1 for k in range(1, n_segments + 1)}  #: newest state stamp
-        self.samples = {k: 0 for k in self.latest_ns}
-        self.lost = {k: 0 for k in self.latest_ns}
-        self.out_of_sequence = {k: 0 for k in self.latest_ns}
-        self.jump_ns: dict[int, int | None] = {k: None for k in self.latest_ns}
-        self.dt_ns = 0  #: sample period, from the first two stamps of a state topic
+        self.sequence = StateSequence(n_segments)  #: the state samples held, lost, out of order
         self.acked_ns = -1
         #: the newest /clock stamp recorded (ns): the stamp of the recorder's own status, so it
         #: runs without use_sim_time (whose /clock subscription would wake it once more a step)
@@ -233,12 +223,13 @@ class RecorderNode(Node):
                            offered_qos(spec.reliability, spec.durability, spec.history, spec.depth))
         parsed = wire.parse_segment_topic(topic)
         segment = parsed[1] if parsed is not None and parsed[2] == "state" and \
-            parsed[1] in self.latest_ns else 0
+            parsed[1] in self.sequence.latest_ns else 0
         write = self._write
-        if self.tags is not None and parsed is not None and parsed[2] in ("state", "command"):
-            write = self._authentic_writer(parsed[1], parsed[2])
-        elif self.document_key is not None and topic in self._documents():
-            write = self._document_writer(topic, cls)
+        run = self.run_filter
+        if run.tags is not None and parsed is not None and parsed[2] in ("state", "command"):
+            write = run.authentic_writer(parsed[1], parsed[2], write)
+        elif run.document_key is not None and topic in run.documents():
+            write = run.document_writer(topic, cls, write)
         elif topic == wire.CLOCK_TOPIC:
             write = self._clock_writer(write)
         elif topic == PARAMETER_EVENTS_TOPIC:
@@ -290,58 +281,6 @@ class RecorderNode(Node):
             write(topic, data, log_ns, publish_ns, k)
         return clock_write
 
-    def _authentic_writer(self, k: int, kind: str):
-        """``_write`` for segment k's ``kind`` topic that drops (and counts) what its tag does
-        not prove to be the run's own, and a genuine message not newer than the newest written
-        on the topic (a replay)."""
-        authentic = self.tags.authentic
-        freshness = self.freshness
-
-        def write(topic: str, data: bytes, log_ns: int, publish_ns: int, seg: int) -> None:
-            if not authentic(k, kind, data):
-                self.unauthentic += 1
-                return
-            # a tag verified, so the bytes are a well-formed JointState: the stamp follows the
-            # 4-byte encapsulation header (int32 sec, uint32 nanosec)
-            sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
-            stamp = sec * 1_000_000_000 + nanosec
-            if not freshness.is_fresh(topic, stamp):
-                self.replayed += 1
-                return
-            freshness.accept(topic, stamp)
-            self._write(topic, data, log_ns, publish_ns, seg)
-        return write
-
-    def _documents(self) -> tuple[str, ...]:
-        """The topics whose messages must carry the run's document tag."""
-        return (wire.DIAGNOSTICS_TOPIC, self.namespace + "/scenario",
-                self.namespace + "/description", self.namespace + wire.GOAL_STATUS_SUFFIX)
-
-    def _document_writer(self, topic: str, cls):
-        """``_write`` for a run document's topic that drops (and counts) what the run's document
-        key did not sign."""
-        from rclpy.serialization import deserialize_message
-
-        key = self.document_key
-
-        segment_keys = self.tags.keys if self.tags is not None else {}
-
-        def signed(data: bytes) -> bool:
-            try:
-                msg = deserialize_message(data, cls)
-            except Exception:  # noqa: BLE001 - bytes that are no such message: not the run's
-                return False
-            if topic == wire.DIAGNOSTICS_TOPIC:
-                return diagnostics_signed_by(key, msg) or _controller_signed(msg, segment_keys)
-            return command_auth.verify_json(key, topic, msg.data)
-
-        def write(topic_: str, data: bytes, log_ns: int, publish_ns: int, seg: int) -> None:
-            if signed(data):
-                self._write(topic_, data, log_ns, publish_ns, seg)
-            else:
-                self.unauthentic += 1
-        return write
-
     def _write(self, topic: str, data: bytes, log_ns: int, publish_ns: int, k: int) -> None:
         if self.write_error is not None:
             return
@@ -362,31 +301,10 @@ class RecorderNode(Node):
         # CDR: 4-byte encapsulation header, then header.stamp (int32 sec, uint32 nanosec)
         sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
         stamp = sec * 1_000_000_000 + nanosec
-        last = self.latest_ns[k]
-        self.samples[k] += 1
-        if last >= 0:
-            if stamp <= last:
-                self.out_of_sequence[k] += 1  # a repeat, or older than the newest
-                return
-            if self.dt_ns > 0 and stamp - last > MAX_GAP * self.dt_ns:
-                # far ahead: a loss (real time), or a stranger's stamp. Believed once the next
-                # sample follows it
-                jump = self.jump_ns[k]
-                if jump is None or stamp - jump != self.dt_ns:
-                    self.jump_ns[k] = stamp
-                    self.out_of_sequence[k] += 1
-                    return
-                self.out_of_sequence[k] -= 1
-                self.lost[k] += round((jump - last) / self.dt_ns) - 1
-                last = jump
-            self.jump_ns[k] = None
-            if self.dt_ns <= 0:
-                self.dt_ns = stamp - last
-            else:
-                self.lost[k] += max(0, round((stamp - last) / self.dt_ns) - 1)
-        self.latest_ns[k] = stamp
+        if not self.sequence.take(k, stamp):
+            return
         self.driver.arm()
-        ack = min(self.latest_ns.values())
+        ack = self.sequence.held_from_every_segment()
         if ack > self.acked_ns:
             self.acked_ns = ack
             self.ack_msg.data = ack
@@ -418,24 +336,25 @@ class RecorderNode(Node):
         return True
 
     def publish_diagnostics(self, final: bool = False) -> None:
-        lost = sum(self.lost.values())
+        sequence, run = self.sequence, self.run_filter
+        lost = sum(sequence.lost.values())
         level = DiagnosticStatus.WARN if lost or self.write_error else DiagnosticStatus.OK
         message = (self.write_error or (f"{lost} state samples lost" if lost else "recording")
                    ) + (" (final)" if final else "")
-        values = {"lost_samples": lost, "state_samples": sum(self.samples.values()),
+        values = {"lost_samples": lost, "state_samples": sum(sequence.samples.values()),
                   "messages": self.bag.message_count, "acknowledged_time_s": self.acked_ns / 1e9,
-                  "out_of_sequence_samples": sum(self.out_of_sequence.values()),
-                  "unauthentic_messages": self.unauthentic,
-                  "replayed_messages": self.replayed, "malformed_messages": self.malformed,
-                  **{f"lost_samples_segment_{k}": v for k, v in self.lost.items()}}
+                  "out_of_sequence_samples": sum(sequence.out_of_sequence.values()),
+                  "unauthentic_messages": run.unauthentic,
+                  "replayed_messages": run.replayed, "malformed_messages": self.malformed,
+                  **{f"lost_samples_segment_{k}": v for k, v in sequence.lost.items()}}
         msg = DiagnosticArray()
         msg.header.stamp.sec, msg.header.stamp.nanosec = wire.split_nanoseconds(self.sim_time_ns)
         msg.status = [DiagnosticStatus(level=level, name="soft_arm/recorder", message=message,
                                        hardware_id="recorder",
                                        values=[KeyValue(key=k, value=str(v))
                                                for k, v in values.items()])]
-        if self.document_key is not None:
-            sign_diagnostics(self.document_key, msg)
+        if run.document_key is not None:
+            sign_diagnostics(run.document_key, msg)
         self.diagnostics_pub.publish(msg)
 
     def _discover(self) -> None:
@@ -471,42 +390,28 @@ class RecorderNode(Node):
             self.bag.close()
         except (OSError, BagError) as exc:
             self.write_error = self.write_error or f"cannot finish the bag {self.bag.path}: {exc}"
-        lost = sum(self.lost.values())
+        sequence, run = self.sequence, self.run_filter
+        lost = sum(sequence.lost.values())
         print(f"[recorder] closed {self.bag.path}: {self.bag.message_count} messages, "
-              f"{sum(self.samples.values())} state samples, {lost} lost"
-              + (f", {self.unauthentic} not the run's (tags that do not verify): not recorded"
-                 if self.unauthentic else "")
-              + (f", {self.replayed} replays of the run's own: not recorded"
-                 if self.replayed else "")
+              f"{sum(sequence.samples.values())} state samples, {lost} lost"
+              + (f", {run.unauthentic} not the run's (tags that do not verify): not recorded"
+                 if run.unauthentic else "")
+              + (f", {run.replayed} replays of the run's own: not recorded"
+                 if run.replayed else "")
               + (f", {self.malformed} unreadable" if self.malformed else ""),
               file=sys.stderr, flush=True)
 
-
-def _controller_signed(msg, segment_keys: dict[int, bytes]) -> bool:
-    """Whether a DiagnosticArray is segment controller k's own report (its statuses named
-    ``soft_arm/segment_controller_<k>``), signed with segment k's key."""
-    prefix = "soft_arm/segment_controller_"
-    try:
-        names = {st.name for st in msg.status}
-        if len(names) != 1:
-            return False
-        name = next(iter(names))
-        if not name.startswith(prefix) or not name[len(prefix):].isdigit():
-            return False
-        key = segment_keys.get(int(name[len(prefix):]))
-    except (TypeError, ValueError, AttributeError):
-        return False
-    return key is not None and diagnostics_signed_by(key, msg)
+SUMMARY = """\
+Records the run's topics under its namespace (states, commands, references, backbone, /clock,
+/diagnostics, the run's documents and parameter events) to a rosbag2 MCAP bag (metadata.yaml
+and .mcap, as `ros2 bag record` writes them), and closes it when the driver is gone."""
 
 
 def main(args: list[str] | None = None) -> None:
-    from arm_interface.ros_params import die_with_parent
-    from arm_interface.ros_time import harden_time_source
+    from arm_interface.ros_lifecycle import start_node_process
 
-    die_with_parent()
-    harden_time_source()  # before any node: a /clock must not end this one
-    rclpy.init(args=sys.argv if args is None else args,
-               signal_handler_options=SignalHandlerOptions.NO)
+    start_node_process("recorder", args, package="cosserat_sim", summary=SUMMARY,
+                       example="--ros-args -r __ns:=/arm -p output:=out/bag")
     stop = StopSignal(hard_exit_s=10.0)
     try:
         node = exit_on_config_error("recorder", RecorderNode)

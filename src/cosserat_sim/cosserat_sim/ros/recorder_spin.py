@@ -10,8 +10,8 @@ from typing import TYPE_CHECKING
 import rclpy
 import rclpy.executors
 
-from arm_interface.ros_params import StopSignal
-from cosserat_sim.ros.bag_writer import BagError
+from arm_interface.bag_writer import BagError
+from arm_interface.ros_lifecycle import StopSignal
 
 if TYPE_CHECKING:
     from cosserat_sim.ros.recorder_node import RecorderNode

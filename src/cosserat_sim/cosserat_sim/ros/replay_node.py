@@ -40,6 +40,8 @@ replay's n_steps, dt and segments, signed with the run's document key).
 Exit status: 0 after the last step, 1 when the bag cannot be played, 2 when the subscribers never
 matched or a parameter is invalid (one line on stderr naming it, before anything is published).
 Run: ``python -m cosserat_sim.ros.replay_node --ros-args -p bag:=out/run1/bag``
+
+The bag's steps and the comparison with them: cosserat_sim.ros.recorded_run.
 """
 from __future__ import annotations
 
@@ -47,9 +49,7 @@ import json
 import os
 import sys
 import time as wallclock
-from dataclasses import dataclass, field, replace
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
@@ -60,146 +60,52 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64, String
 
 from arm_interface import command_auth, wire
-from arm_interface.ros_wire import (WireError, qos_profile, stamp_ns, time_msg_from_ns,
-                                    unpack_command, unpack_state)
 from arm_interface.config import ParameterError
-from cosserat_sim.ros.startup import WaitList, missing_subscribers
-from arm_interface.ros_params import (advertise_driver, declare_typed, exit_on_config_error,
-                                     leased_qos, make_executor, resolve_namespace, spin_until)
+from arm_interface.ros_executor import make_executor, spin_until
+from arm_interface.ros_liveness import advertise_driver, leased_qos
+from arm_interface.ros_params import declare_typed, exit_on_config_error, resolve_namespace
+from arm_interface.ros_wire import (
+    WireError,
+    qos_profile,
+    stamp_ns,
+    time_msg_from_ns,
+    unpack_command,
+)
+from cosserat_sim.ros.recorded_run import Comparison, load_run
+from cosserat_sim.ros.startup import WaitList, missing_subscribers, wait_descriptor
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
 
 
-# ---- the recorded run (no rclpy node) ----------------------------------------------------------
-@dataclass
-class RecordedRun:
-    """The complete steps of a bag: T stamps, at each one every segment's state (and command).
-
-    stamps: (T,) int ns, increasing; states[k][i]: the recorded JointState of segment k at
-    stamps[i]; commands[k]: stamp ns -> (n_k, 6) recorded actuation (N, N m); nodes[k]: global
-    node indices of segment k; scale[k]: largest recorded |actuation| of segment k (>= tiny).
-    """
-
-    stamps: np.ndarray
-    segments: list[int]
-    nodes: dict[int, tuple[int, ...]]
-    states: dict[int, list[JointState]]
-    commands: dict[int, dict[int, np.ndarray]]
-    scale: dict[int, float]
-    description: str | None = None
-    dropped_steps: int = 0  #: stamps at which some segment's state is missing
-    bad_messages: int = 0  #: recorded messages that violate the wire contract (skipped)
-
-    @property
-    def dt(self) -> float:
-        """Recorded sample period, s (median stamp difference)."""
-        return float(np.median(np.diff(self.stamps))) / 1e9 if self.stamps.size > 1 else 0.1
-
-    def first(self, n: int) -> "RecordedRun":
-        """The run's first ``n`` samples."""
-        return replace(self, stamps=self.stamps[:n],
-                       states={k: v[:n] for k, v in self.states.items()})
-
-    def difference(self, k: int, stamp: int, actuation: np.ndarray) -> float | None:
-        """max |actuation - recorded| at (segment k, stamp); None if the bag has no command
-        there."""
-        rec = self.commands.get(k, {}).get(stamp)
-        return None if rec is None else float(np.max(np.abs(actuation - rec)))
+#: name: (default, what it is: its --help and ``ros2 param describe``)
+REPLAY_PARAMETERS: dict[str, tuple[object, str]] = {
+    "bag": ("", "the recorded bag directory"),
+    "namespace": ("", "the wire namespace ('': the node's own, /arm at the root)"),
+    "mode": ("lockstep", "lockstep or realtime"),
+    "command_timeout_s": (2.0, "a number > 0 (s): a step's wait for every command"),
+    "startup_timeout_s": (60.0, "a number > 0 (s): the wait for every subscriber"),
+    "settle_s": (0.3, "a number >= 0 (s): from every subscriber matched to step 0"),
+    "command_tolerance": (1e-9, "a number >= 0 (N, N m): commands further from the recorded "
+                                "ones are reported"),
+    "first_step": (0, "an integer >= 0: the recorded step to start at"),
+    "n_steps": (0, "an integer >= 0: steps to replay (0: the whole bag)"),
+    "record_window": (2, "an integer >= 0 (samples): lockstep waits for the recorder to hold "
+                         "sample i - record_window (0: no back-pressure)"),
+    "record_timeout_s": (30.0, "a number > 0 (s): silence of the recorder that stops the "
+                               "replay"),
+    "duration": (0.0, "a number >= 0 (s): at most this much of the bag (0: all of it)"),
+}
 
 
-def load_run(bag: str, namespace: str = wire.DEFAULT_NAMESPACE, first_step: int = 0,
-             n_steps: int = 0) -> RecordedRun:
-    """Read a bag's per-segment states and commands. Raises ValueError when nothing is playable."""
-    from cosserat_sim.ros.bag_writer import read_bag
-
-    ns = wire.normalize_namespace(namespace)
-    states: dict[int, dict[int, JointState]] = {}
-    nodes: dict[int, tuple[int, ...]] = {}
-    raw_commands: dict[int, list[JointState]] = {}
-    description, bad = None, 0
-    for item in read_bag(bag, allow_truncated=True):
-        parsed = wire.parse_segment_topic(item.topic)
-        if parsed is None:
-            if item.topic == ns + "/description":
-                description = item.msg.data
-            continue
-        topic_ns, k, kind = parsed
-        if topic_ns != ns:
-            continue
-        if kind == "state":
-            try:
-                _, seg_nodes, _, _ = unpack_state(item.msg)
-            except WireError:
-                bad += 1
-                continue
-            if nodes.setdefault(k, tuple(seg_nodes)) != tuple(seg_nodes):
-                bad += 1
-                continue
-            states.setdefault(k, {}).setdefault(stamp_ns(item.msg), item.msg)
-        elif kind == "command":
-            raw_commands.setdefault(k, []).append(item.msg)
-    if not states:
-        raise ValueError(f"{bag}: no state messages under {ns or '/'}/segment_<k>/state")
-    segments = sorted(states)
-    all_stamps = sorted(set().union(*(set(s) for s in states.values())))
-    complete = [t for t in all_stamps if all(t in states[k] for k in segments)]
-    chosen = complete[first_step:]
-    if n_steps > 0:
-        chosen = chosen[:n_steps]
-    if not chosen:
-        raise ValueError(f"{bag}: no step with a state of every segment {segments}")
-    commands: dict[int, dict[int, np.ndarray]] = {k: {} for k in segments}
-    for k, msgs in raw_commands.items():
-        if k not in nodes:
-            continue
-        for msg in msgs:
-            try:
-                _, actuation = unpack_command(msg, nodes[k])
-            except WireError:
-                bad += 1
-                continue
-            commands[k].setdefault(stamp_ns(msg), actuation)  # the first valid answer counts
-    scale = {k: max((float(np.max(np.abs(a))) for a in commands[k].values()), default=0.0) or 1e-300
-             for k in segments}
-    return RecordedRun(np.array(chosen, dtype=np.int64), segments, nodes,
-                       {k: [states[k][t] for t in chosen] for k in segments}, commands, scale,
-                       description, len(all_stamps) - len(complete), bad)
-
-
-@dataclass
-class Comparison:
-    """Running comparison of live commands with the recorded ones."""
-
-    compared: int = 0
-    missing_recorded: int = 0  #: live commands for which the bag holds none
-    max_abs: float = 0.0
-    max_rel: float = 0.0
-    step: dict[int, float] = field(default_factory=dict)  #: segment -> diff at the current step
-
-    def add(self, run: RecordedRun, k: int, stamp: int, actuation: np.ndarray) -> None:
-        d = run.difference(k, stamp, actuation)
-        if d is None:
-            self.missing_recorded += 1
-            return
-        self.compared += 1
-        self.step[k] = d
-        self.max_abs = max(self.max_abs, d)
-        self.max_rel = max(self.max_rel, d / run.scale[k])
-
-
-# ---- the node ------------------------------------------------------------------------------------
 class ReplayNode(Node):
     """See the module docstring. ``done`` resolves to the process exit status."""
 
     def __init__(self) -> None:
         super().__init__("replay")
-        p = {name: declare_typed(self, name, default) for name, default in (
-            ("bag", ""), ("namespace", ""), ("mode", "lockstep"),
-            ("command_timeout_s", 2.0), ("startup_timeout_s", 60.0), ("settle_s", 0.3),
-            ("command_tolerance", 1e-9), ("first_step", 0), ("n_steps", 0),
-            ("record_window", 2), ("record_timeout_s", 30.0), ("duration", 0.0))}
+        p = {name: declare_typed(self, name, default, text)
+             for name, (default, text) in REPLAY_PARAMETERS.items()}
         p["wait_for_subscribers"] = self.declare_parameter(
-            "wait_for_subscribers", ["controllers", "recorder"]).value
+            "wait_for_subscribers", ["controllers", "recorder"], wait_descriptor()).value
         if not p["bag"]:
             raise ParameterError("bag", "missing: expected the recorded bag directory")
         if p["mode"] not in ("lockstep", "realtime"):
@@ -504,8 +410,18 @@ def spin(node: ReplayNode) -> int:
     return int(node.done.result()) if done else EXIT_RUN_FAILED
 
 
+SUMMARY = """\
+A driver that plays a recorded run's states back to the controllers, step by step (lockstep)
+or on the wall clock (realtime), and compares their commands with the recorded ones
+(command_tolerance): the controllers, checked without the plant."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if argv is None else argv)
+    from arm_interface.ros_lifecycle import start_node_process
+
+    start_node_process("replay", argv, package="cosserat_sim", summary=SUMMARY,
+                       example="--ros-args -r __ns:=/arm -p bag:=out/demo/bag",
+                       ros_signal_handlers=True)
     node = None
     try:
         node = exit_on_config_error("replay", ReplayNode)

@@ -26,7 +26,8 @@ class SimulatorParameters:
                 raise ParameterError(name, f"expected a finite number >= 0 (0 = from the arm's "
                                            f"max_actuator_strain), got {value}")
         force = declare_numbers(self, "test_tip_force", [0.0, 0.0, 0.0], "3 numbers (N)")
-        self.test_tip_force_from_s = declare_typed(self, "test_tip_force_from_s", 0.0)
+        self.test_tip_force_from_s = declare_typed(self, "test_tip_force_from_s", 0.0,
+                                                   "a number: when test_tip_force starts (s)")
         force = np.asarray(list(force), dtype=float)
         if force.shape != (3,) or not np.isfinite(force).all():
             raise ParameterError("test_tip_force", f"expected 3 finite numbers (N), got "
@@ -64,13 +65,15 @@ class SimulatorParameters:
                 noise_sigma=tuple(declare_numbers(self, "sensor_noise_sigma", [0.0] * 6, six)),
                 rate_noise_sigma=tuple(declare_numbers(self, "sensor_rate_noise_sigma",
                                                        [0.0] * 6, six)),
-                bias=tuple(declare_numbers(self, "sensor_bias", [0.0] * 6, "6 numbers")),
+                bias=tuple(declare_numbers(self, "sensor_bias", [0.0] * 6,
+                                           "6 numbers: a constant offset ([vx vy vz ux uy uz])")),
                 quantization=tuple(declare_numbers(self, "sensor_quantization", [0.0] * 6, six)),
                 drop_probability=declare_typed(self, "sensor_drop_probability", 0.0,
                                                "a number in [0, 1)"),
-                publish_rates=declare_typed(self, "publish_rates", True),
+                publish_rates=declare_typed(self, "publish_rates", True,
+                                            "a boolean: states carry the strain rates too"),
                 sensed_nodes_per_segment=sensed if sensed > 0 else None,
-                seed=declare_typed(self, "sensor_seed", 0, "an integer"))
+                seed=declare_typed(self, "sensor_seed", 0, "an integer: the sensor noise's seed"))
             actuators = ActuatorSettings(
                 lag=lag,
                 force_rate_limit=declare_typed(self, "actuator_force_rate_limit", 0.0,

@@ -27,6 +27,11 @@ cosserat_sim.ros.command_intake (what is rejected, late or clamped, and how it i
 parameters of the plant's hardware models and faults are declared by
 cosserat_sim.ros.sim_parameters.
 
+The node is this module's __init__, watchdog and end of the run; its other jobs are mixins
+beside it: the start-up wait and the graph watch (cosserat_sim.ros.sim_startup), one step
+(cosserat_sim.ros.sim_step), the wait for the recorder (cosserat_sim.ros.record_window) and what
+it publishes about itself (cosserat_sim.ros.sim_reporting).
+
 Test-only fault: ``test_tip_force`` (N, global [fx, fy, fz]; default zero = off) is applied at
 the tip from ``test_tip_force_from_s`` (sim time) on, to make the solver fail mid-run.
 
@@ -82,58 +87,70 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Int64, Int64MultiArray, String
+from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from arm_interface import command_auth, intake, wire
 from arm_interface.config import ParameterError
+from arm_interface.ros_executor import make_executor, spin_until
+from arm_interface.ros_liveness import advertise_driver
 from arm_interface.ros_params import (
-    advertise_driver,
-    leased_qos,
     arm_from_parameters,
     declare_arm_parameters,
     declare_typed,
     exit_on_config_error,
-    make_executor,
-    spin_until,
 )
-from arm_interface.ros_wire import pack_measurement, qos_profile, time_msg
+from arm_interface.ros_wire import qos_profile
 from arm_interface.wire_bytes import SegmentReader, SegmentStateWriter
 from cosserat_sim.errors import SolverError
-from cosserat_sim.ros.startup import (
-    RECORDER_ACK_SUFFIX,
-    WaitList,
-    command_publishers,
-    missing_subscribers,
-    vanished,
-)
 from cosserat_sim.ros.command_intake import CommandIntake
-from cosserat_sim.ros.record_coverage import RECORDER_HELD_SUFFIX, Coverage
+from cosserat_sim.ros.record_window import RecordWindow
 from cosserat_sim.ros.sim_parameters import SimulatorParameters
 from cosserat_sim.ros.sim_reporting import REJECTION_KINDS, SimulatorReporting
+from cosserat_sim.ros.sim_startup import (
+    EXIT_OK,
+    EXIT_RUN_FAILED,
+    EXIT_STARTUP_FAILED,
+    SimulatorStartup,
+)
+from cosserat_sim.ros.sim_step import SimulatorStep
+from cosserat_sim.ros.startup import WaitList, wait_descriptor
 from cosserat_sim.simulator import RodSimulator
 
 MODES = ("lockstep", "realtime")
-
-EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
-#: s after every subscriber matched that the recorder's acknowledgement publisher is waited for
-ACK_DISCOVERY_S = 2.0
-#: s after that the recorder's READY (every command publisher matched) is waited for
-RECORDER_READY_S = 5.0
-#: s without an acknowledgement (the recorder repeats its newest every 0.25 s) before the
-#: recorder is taken for gone and the run stops (a stall of a second or two comes back)
-RECORDER_LAPSE_S = 5.0
+#: s, the rod kernel's first compile on a 2-core machine (said at start-up when it will run)
+KERNEL_COMPILE_S = 15.0
 
 
-class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node):
+class SimulatorNode(SimulatorStartup, SimulatorStep, RecordWindow, SimulatorReporting,
+                    CommandIntake, SimulatorParameters, Node):
     """See the module docstring. ``done`` resolves to the process exit status."""
 
     def __init__(self) -> None:
         super().__init__("simulator")
+        self._declare_run_parameters()
+        self._declare_fault_parameters()
+        self._declare_realism_parameters()
+        self._open_plant()
+        self._open_wire(self.params.namespace)
+        self._init_run_bookkeeping()
+        self._publish_description()
+        self.startup_timer = self.create_timer(0.05, self._check_startup)
+        self.watchdog = self.create_timer(min(0.05, self.command_timeout_s / 5.0), self._watchdog)
+        self.tick_timer = None
+        arm = self.arm
+        self.get_logger().info(
+            f"plant {arm.name} ({arm.actuation_model}), N = {arm.n_nodes}, "
+            f"dt = {arm.dt} s, {self.n_steps} steps, {self.mode}; waiting for "
+            f"{self.wait.describe()}")
+
+    def _declare_run_parameters(self) -> None:
+        """The arm, the mode and the run's length and timeouts (s), the wait list and the run
+        key; a bad value raises ParameterError naming its key."""
         self.params = declare_arm_parameters(self)
-        ns = self.params.namespace
         self.mode = declare_typed(self, "mode", "lockstep", "lockstep or realtime")
-        timing = declare_typed(self, "timing", "sampled")
+        timing = declare_typed(self, "timing", "sampled",
+                              "sampled: each command held over its step (implicit: in-process)")
         self.command_timeout_s = declare_typed(self, "command_timeout_s", 2.0, "a number > 0 (s)")
         # the name docs/hardware_driver.md and `soft-arm conformance` use; wins when set
         alias = declare_typed(self, "command_timeout", 0.0, "a number > 0 (s)")
@@ -149,7 +166,8 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.diagnostics_period_s = declare_typed(self, "diagnostics_period_s", 1.0,
                                                   "a number > 0 (s)")
         self.progress_period_s = declare_typed(self, "progress_period_s", 0.5, "a number > 0 (s)")
-        self.frame_id = declare_typed(self, "frame_id", "world")
+        self.frame_id = declare_typed(self, "frame_id", "world",
+                                      "the frame of the backbone poses and markers")
         self.record_window = declare_typed(self, "record_window", 2,
                                            "an integer >= 0 (samples; 0: no back-pressure)")
         self.record_timeout_s = declare_typed(self, "record_timeout_s", 30.0, "a number > 0 (s)")
@@ -185,7 +203,8 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.row_slices = {k: slice(int(r[0]), int(r[-1]) + 1) for k, r in self.rows.items()}
         assert all((np.diff(r) == 1).all() for r in self.rows.values())
         self.wait = WaitList.parse(
-            self.declare_parameter("wait_for_subscribers", ["controllers", "recorder"]).value,
+            self.declare_parameter("wait_for_subscribers", ["controllers", "recorder"],
+                                   wait_descriptor()).value,
             self.n_segments)
         run_key = os.environ.get(command_auth.RUN_KEY_ENV, "")
         try:
@@ -196,10 +215,15 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         except ValueError:
             raise ParameterError(command_auth.RUN_KEY_ENV, "expected a hex key") from None
 
-        self._declare_fault_parameters()
-        self._declare_realism_parameters()
+    def _open_plant(self) -> None:
+        """The plant: at rest, zero actuation, passive static equilibrium under gravity."""
+        from cosserat_sim import kernel
 
-        # ---- the plant: at rest, zero actuation, passive static equilibrium under gravity ----
+        arm = self.arm
+        if kernel.needs_compiling():
+            self.get_logger().info("compiling the rod kernel into numba's cache (about "
+                                   f"{KERNEL_COMPILE_S:.0f} s, once after an install or a "
+                                   "kernel change)")
         self.sim = RodSimulator(self._plant_arm(arm))
         if arm.actuation_model == "distributed_load":
             # paper-literal -f_e compensation needs R inside the sweep: implicit timing only
@@ -214,7 +238,8 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.sim.set_actuation(self.offset)
         self.sim.solve_static()
 
-        # ---- wire ------------------------------------------------------------------------
+    def _open_wire(self, ns: str) -> None:
+        """The publishers and subscriptions under the wire namespace ``ns``."""
         self.clock_pub = self.create_publisher(Clock, wire.CLOCK_TOPIC, qos_profile("clock"))
         self.state_pubs = {k: self.create_publisher(JointState, wire.state_topic(k, ns),
                                                     qos_profile("state")) for k in self.segments}
@@ -235,25 +260,7 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
                 intake.guarded((lambda data, k=k: self._on_command_bytes(k, data)),
                                (lambda exc, k=k: self._on_command_error(k, exc))),
                 qos_profile("command", wire.ACTING_READER_DEPTH), raw=True)
-        # the recorder's acknowledgements (lockstep back-pressure, DESIGN.md section 6)
-        self.recorder = "recorder" if "recorder" in self.wait.observers else None
-        self.record_ack_ns = -1
-        self.record_lag_max = 0
-        self.last_ack_wall: float | None = None  # perf_counter of the newest acknowledgement
-        self.recorder_ready = False  # an acknowledgement came (READY before step 0: -1)
-        self.ready_warned = False
-        self.ack_sub = None
-        if self.recorder is not None:
-            self.ack_sub = self.create_subscription(
-                Int64, wire.normalize_namespace(ns) + RECORDER_ACK_SUFFIX,
-                intake.guarded(self._on_record_ack, self._on_ack_error), leased_qos())
-        # and what it holds of /clock and the commands (cosserat_sim.ros.record_coverage)
-        self.coverage: Coverage | None = Coverage(self.n_segments)
-        self.held_sub = None
-        if self.recorder is not None:
-            self.held_sub = self.create_subscription(
-                Int64MultiArray, wire.normalize_namespace(ns) + RECORDER_HELD_SUFFIX,
-                intake.guarded(self._on_record_held, self._on_ack_error), leased_qos())
+        self._init_record_window(ns)  # the recorder's back-pressure
         self.heartbeat = advertise_driver(self, ns)  # the other nodes watch it (DriverWatch)
         self.state_msgs = {k: JointState() for k in self.segments}  # sensor-model states
         # the hot path: states and commands as bytes (arm_interface.wire_bytes)
@@ -264,7 +271,8 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.clock_msg = Clock()
         self._init_visualization()
 
-        # ---- run bookkeeping -------------------------------------------------------------
+    def _init_run_bookkeeping(self) -> None:
+        """The run's progress and counters, before step 0."""
         self.done: Future = Future()
         self.started = False
         self.step_index = 0
@@ -277,7 +285,6 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.latest: dict[int, tuple[int, np.ndarray]] = {}
         self.rejections = {k: dict.fromkeys(REJECTION_KINDS, 0) for k in self.segments}
         self.command_freshness = intake.Freshness()  # per segment, tagged commands only
-        self.ignored_acks = 0
         self.last_rejection = {k: "" for k in self.segments}
         self.late = {k: 0 for k in self.segments}
         self.clamped = {k: 0 for k in self.segments}
@@ -302,257 +309,12 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self.recent_rate = 0.0
         self.created_wall = wallclock.perf_counter()
         self.matched_since: float | None = None
-        self.finishing = False  #: the last sample is out; waiting for the recorder to hold it
-        self.to_publish = False  #: stepped to step_index; its sample waits for the recorder
-        self.blocked_since: float | None = None  #: waiting for the recorder since (wall, s)
-        self.record_stalls = 0  #: times lockstep paused for the recorder
         self.seen_nodes: set[str] = set()  #: required nodes seen on the graph during start-up
         self.matched_command_gids: dict[int, set[bytes]] = {}
         self.foreign = {k: 0 for k in self.segments}  #: foreign publishers seen on command k
         self.next_graph_check = 0.0
         self.all_failed_said = False
         self.stop_reason = ""
-
-        self._publish_description()
-        self.startup_timer = self.create_timer(0.05, self._check_startup)
-        self.watchdog = self.create_timer(min(0.05, self.command_timeout_s / 5.0), self._watchdog)
-        self.tick_timer = None
-        self.get_logger().info(
-            f"plant {arm.name} ({arm.actuation_model}), N = {arm.n_nodes}, "
-            f"dt = {arm.dt} s, {self.n_steps} steps, {self.mode}; waiting for "
-            f"{self.wait.describe()}")
-
-    # ---- start-up: wait until every expected subscriber is matched ------------------------
-    def missing_subscribers(self) -> list[str]:
-        """What is not matched yet (empty: ready for step 0)."""
-        missing = missing_subscribers(self, self.wait, self.segments, self.params.namespace,
-                                      self.state_pubs, self.command_subs, self.clock_pub,
-                                      self.diagnostics_pub)
-        return missing
-
-    def _check_startup(self) -> None:
-        if self.started or self.done.done():
-            return
-        now = wallclock.perf_counter()
-        topic = wire.state_topic(self.segments[0], self.params.namespace)
-        publishers = self.get_publishers_info_by_topic(topic)
-        if len(publishers) > 1:  # this node's own publisher is one of them
-            names = ", ".join(sorted({f"{p.node_namespace.rstrip('/')}/{p.node_name}"
-                                      for p in publishers}))
-            self._fail(f"{len(publishers) - 1} other publisher(s) of states on {topic} (among "
-                       f"{names}): another run on this ROS_DOMAIN_ID and namespace? Two would "
-                       f"steer each other: use another --domain-id or --namespace",
-                       code=EXIT_STARTUP_FAILED)
-            return
-        gone = vanished(self, self.wait, self.seen_nodes)
-        if gone:
-            message = (f"required node(s) {', '.join(gone)} exited during start-up: stopping "
-                       f"before step 0")
-            self._fail(message, code=EXIT_STARTUP_FAILED)
-            return
-        missing = self.missing_subscribers()
-        if missing:
-            self.matched_since = None
-            if now - self.created_wall > self.startup_timeout_s:
-                message = (f"subscribers not matched after {self.startup_timeout_s:.0f} s: "
-                           + "; ".join(missing))
-                self._fail(message, code=EXIT_STARTUP_FAILED)
-            return
-        if self.matched_since is None:
-            self.matched_since = now
-            return
-        if now - self.matched_since < self.settle_s:
-            return
-        if (self.ack_sub is not None and self.ack_sub.get_publisher_count() < 1
-                and now - self.matched_since < ACK_DISCOVERY_S):
-            return  # the recorder is matched; its acknowledgement publisher may be on its way
-        if (self.ack_sub is not None and self.ack_sub.get_publisher_count() >= 1
-                and (not self.recorder_ready or self.backbone_pub.get_subscription_count() < 1
-                     or not self.coverage.heard)):
-            # the recorder says READY once every command publisher is matched (else a short
-            # run's first commands could go unrecorded); its backbone subscription too
-            if now - self.matched_since < RECORDER_READY_S:
-                return
-            if not self.ready_warned:
-                self.ready_warned = True
-                self.get_logger().warning(
-                    f"the recorder has not said READY (every command publisher matched, the "
-                    f"run's documents in the bag) and matched the backbone within "
-                    f"{RECORDER_READY_S:g} s: starting; early messages may be missing from the "
-                    f"bag")
-        self.startup_timer.cancel()
-        self._start()
-
-    def _start(self) -> None:
-        self.started = True
-        if self.ack_sub is not None and self.ack_sub.get_publisher_count() < 1:
-            # a recorder that does not acknowledge (another tool's): no back-pressure
-            self.get_logger().warning(
-                "the recorder publishes no acknowledgements: lockstep cannot wait for it, so "
-                "samples can be lost if it stalls")
-            self.destroy_subscription(self.ack_sub)
-            self.ack_sub = None
-            self.recorder = None
-        if self.held_sub is not None and (self.recorder is None or (
-                not self.coverage.heard and self.held_sub.get_publisher_count() < 1)):
-            if self.recorder is not None:
-                self.get_logger().warning(
-                    f"the recorder does not say what it holds on {self.held_sub.topic_name}: "
-                    f"lockstep waits for its states only, so a command it lags on can be lost")
-            self.destroy_subscription(self.held_sub)
-            self.held_sub = None
-            self.coverage = None
-        if self.wait.any_controller or self.wait.controllers:
-            # segment k's controller, as matched now: later publishers on command k are foreign
-            self.matched_command_gids = {
-                k: command_publishers(self, self.wait, k, self.params.namespace)
-                for k in self.segments}
-        self.wall_start = self.last_tick = wallclock.perf_counter()
-        self.next_progress = self.wall_start + self.progress_period_s
-        self.next_diagnostics = self.wall_start + self.diagnostics_period_s
-        print(f"started {self.n_steps} steps ({self.mode}): all subscribers matched", flush=True)
-        self.get_logger().info("all subscribers matched: step 0")
-        self._publish_diagnostics(*self._status())
-        self.to_publish = True
-        self._pump()
-        if self.mode == "realtime":
-            from rclpy.clock import Clock as RosClock, ClockType
-
-            self.tick_timer = self.create_timer(self.dt, self._tick,
-                                                clock=RosClock(clock_type=ClockType.STEADY_TIME))
-
-    # ---- per step ---------------------------------------------------------------------------
-    def _recorder_holds(self, step: int) -> bool:
-        """Whether the recorder acknowledged the sample of ``step`` (always, without one): its
-        states, and its /clock and every command taken up to it when the recorder says what it
-        holds of those (cosserat_sim.ros.record_coverage)."""
-        if self.recorder is None or self.record_window <= 0 or step < 0:
-            return True
-        t_ns = wire.seconds_to_nanoseconds(step * self.dt)
-        return self.record_ack_ns >= t_ns and (self.coverage is None or self.coverage.holds(t_ns))
-
-    def _pump(self) -> None:
-        """Publish the pending sample as soon as the recorder allows (lockstep: sample i once
-        i - record_window is acknowledged; the end once the last one is); while no segment is
-        waited for (all failed), step on at once. A loop, not a recursion."""
-        while self.to_publish and not self.done.done():
-            lockstep = self.mode == "lockstep"
-            if lockstep and not self._recorder_holds(self.step_index - self.record_window):
-                self._blocked()
-                return
-            self.blocked_since = None
-            self.to_publish = False
-            self._publish_sample()
-            if self.step_index >= self.n_steps:
-                self.finishing = True
-                self._finish_when_recorded()
-                return
-            if lockstep and not self.pending:
-                if not self.all_failed_said:
-                    self.all_failed_said = True
-                    message = (f"all segments failed {sorted(self.failed)}: stepping on at full "
-                               f"speed with zero actuation")
-                    self.get_logger().error(message)
-                    self._publish_diagnostics(DiagnosticStatus.WARN, message)
-                self._advance()
-
-    def _blocked(self) -> None:
-        now = wallclock.perf_counter()
-        if self.blocked_since is None:
-            self.blocked_since = now
-            self.record_stalls += 1
-
-    def _finish_when_recorded(self) -> None:
-        if self.done.done():
-            return
-        if self.mode == "lockstep" and not self._recorder_holds(self.step_index):
-            self._blocked()
-            return
-        self.blocked_since = None
-        self._finish_run(wallclock.perf_counter())
-
-    def _on_ack_error(self, exc: BaseException) -> None:
-        self.ignored_acks += 1
-        self.get_logger().warning(f"ignored an unreadable acknowledgement ({type(exc).__name__}: "
-                                  f"{exc})", throttle_duration_sec=1.0)
-
-    def _on_record_ack(self, msg: Int64) -> None:
-        if msg.data > self.t_ns or msg.data < -1:  # -1: the recorder's READY
-            # no recorder acknowledges a sample not yet published: not the recorder's
-            self.ignored_acks += 1
-            self.get_logger().warning(
-                f"ignored an acknowledgement of t = {msg.data / 1e9:.9f} s, beyond the newest "
-                f"sample published (t = {self.t_ns / 1e9:.9f} s)", throttle_duration_sec=1.0)
-            return
-        self.last_ack_wall = wallclock.perf_counter()
-        self.recorder_ready = True
-        if msg.data <= self.record_ack_ns:
-            return
-        self.record_ack_ns = int(msg.data)
-        if self.done.done() or not self.started:
-            return
-        if self.finishing:
-            self._finish_when_recorded()
-        elif self.to_publish:
-            self._pump()
-
-    def _on_record_held(self, msg: Int64MultiArray) -> None:
-        if self.coverage is None:
-            return
-        advanced = self.coverage.update(msg.data, self.t_ns)
-        if advanced is None:  # not a recorder's: the wrong length, or a stamp not yet published
-            self.ignored_acks += 1
-            return
-        if not advanced or self.done.done() or not self.started:
-            return
-        if self.finishing:
-            self._finish_when_recorded()
-        elif self.to_publish:
-            self._pump()
-
-    def _publish_sample(self) -> None:
-        """Publish /clock, every segment's state and the backbone at t_i = step_index * dt."""
-        t = self.step_index * self.dt
-        self.prev_t_ns = self.t_ns if self.step_index > 0 else -1
-        self.t_ns = wire.seconds_to_nanoseconds(t)
-        time_msg(t, self.clock_msg.clock)
-        self.clock_pub.publish(self.clock_msg)
-        self.heartbeat.beat()
-        strain, rate = self.sim.strains, self.sim.strain_rates
-        for k in self.segments:
-            self.answered[k] = False
-        self.pending = set(self.segments) - self.failed
-        # the answers to the last sample are never waited for (nor warned about)
-        self.waiting = self.mode == "lockstep" and self.step_index < self.n_steps
-        self.publish_wall = wallclock.perf_counter()
-        measured = None if self.sensors is None else self.sensors.measure(t, strain, rate)
-        for k in self.segments:
-            rows = self.row_slices[k]
-            if measured is None:
-                self.state_pubs[k].publish(self.state_writers[k].encode(
-                    self.t_ns, strain[rows], rate[rows],
-                    None if self.keys is None else self.keys[k]))
-                continue
-            if measured[k - 1] is None and self.mode == "realtime":
-                self.sensor_dropped[k] += 1
-                continue  # a dropped sample: nothing arrives
-            # (a dropped sample in lockstep: a gap, the stamp and no channels, still answered)
-            m = measured[k - 1]
-            msg = pack_measurement(self.state_msgs[k], t, () if m is None else m.spans,
-                                   None if m is None else m.strain,
-                                   None if m is None else m.rate)
-            if self.keys is not None:
-                msg.header.frame_id = command_auth.tag(
-                    self.keys[k], self.t_ns, msg.name,
-                    bytes(msg.position) + bytes(msg.velocity))
-            self.state_pubs[k].publish(msg)
-        self._publish_backbone(t)
-        if self.visualization_every > 0 and (self.step_index % self.visualization_every == 0
-                                             or self.step_index >= self.n_steps):
-            self._publish_markers(t)
-        if self.recorder is not None and self.record_ack_ns >= 0:
-            lag = self.step_index - int(round(self.record_ack_ns / 1e9 / self.dt))
-            self.record_lag_max = max(self.record_lag_max, lag)
 
     def _watchdog(self) -> None:
         if self.done.done():
@@ -585,96 +347,6 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
         self._publish_diagnostics(*self._status())
         self._advance()
         self._pump()
-
-    def _check_graph(self) -> None:
-        """Every 0.5 s of the run: the recorder still there (else stop: nothing would be
-        recorded), and foreign publishers on the command topics (reported)."""
-        if self.recorder is not None and (
-                (self.last_ack_wall is not None and wallclock.perf_counter()
-                 - self.last_ack_wall > RECORDER_LAPSE_S)
-                or self.ack_sub.get_publisher_count() < 1
-                or any(p.get_subscription_count() < 1 for p in self.state_pubs.values())):
-            self._fail("the recorder (a required node) is gone: stopping, the run would go "
-                       "unrecorded", self.step_index, self.step_index * self.dt)
-            return
-        for k, gids in self.matched_command_gids.items():
-            if not gids:
-                continue
-            pubs = self.get_publishers_info_by_topic(
-                wire.command_topic(k, self.params.namespace))
-            foreign = [e for e in pubs if bytes(e.endpoint_gid) not in gids]
-            if len(foreign) > self.foreign[k]:
-                names = ", ".join(f"{e.node_namespace.rstrip('/')}/{e.node_name}" for e in foreign)
-                self.get_logger().warning(
-                    f"segment {k}: {len(foreign)} publisher(s) on its command topic besides "
-                    f"its matched controller: {names}" +
-                    (" (their commands fail authentication)" if self.keys is not None else
-                     " (no run key: commands cannot be told apart; see docs/threat_model.md)"))
-            self.foreign[k] = max(self.foreign[k], len(foreign))
-
-    def _tick(self) -> None:
-        if self.done.done():
-            return
-        now = wallclock.perf_counter()
-        late = now - self.last_tick > 1.5 * self.dt
-        self.last_tick = now
-        for k in self.segments:
-            item = self.latest.get(k)
-            if item is not None and 0 <= self.t_ns - item[0] <= self.staleness_ns:
-                self.offset[self.row_slices[k]] = item[1]
-                self.answered[k] = True
-        self._advance()
-        self._pump()
-        # at most one miss per tick (late, or a step slower than dt), so misses/ticks is a rate
-        if late or wallclock.perf_counter() - now > self.dt:
-            self.deadline_misses += 1
-
-    def _advance(self) -> None:
-        """Step t_i -> t_{i+1} with the commands gathered for t_i; the sample of t_{i+1} is then
-        published by ``_pump`` (at once, or when the recorder has caught up)."""
-        self.waiting = False
-        heard = []
-        for k in self.segments:
-            if self.answered[k]:
-                heard.append(k)
-            else:
-                self.offset[self.row_slices[k]] = 0.0
-                self.zeroed_steps[k] += 1
-        self.heard_last_step = heard
-        if self.coverage is not None and self.mode == "lockstep":
-            self.coverage.took(self.t_ns, heard)
-        t_next = (self.step_index + 1) * self.dt
-        try:
-            if (self.test_tip_force is not None and not self.test_tip_force_applied
-                    and t_next >= self.test_tip_force_from_s - 1e-9):
-                self.sim.set_tip_load(self.test_tip_force, np.zeros(3))
-                self.test_tip_force_applied = True
-                self.get_logger().warning(f"test_tip_force {self.test_tip_force.tolist()} N "
-                                          f"applied from t = {t_next:.6g} s")
-            self.sim.set_actuation(self.offset if self.actuators is None else
-                                   self.actuators.step(self.offset))
-            report = self.sim.step()
-        except SolverError as exc:
-            self._fail(f"solver error at step {self.step_index + 1} (t = {t_next:.6g} s): {exc}",
-                       self.step_index + 1, t_next)
-            return
-        except Exception as exc:  # noqa: BLE001 - any failure stops the run loudly
-            self._fail(f"{type(exc).__name__} at step {self.step_index + 1} "
-                       f"(t = {t_next:.6g} s): {exc}", self.step_index + 1, t_next)
-            return
-        self.step_index += 1
-        self.last_report = report
-        self.iterations_total += report.iterations
-        self.iterations_max = max(self.iterations_max, report.iterations)
-        self.retries_total += report.retries
-        self.residual_max = max(self.residual_max, report.residual)
-        self.to_publish = True
-        now = wallclock.perf_counter()
-        if now >= self.next_progress:
-            self._progress(now)
-        if now >= self.next_diagnostics and self.step_index < self.n_steps:
-            self.next_diagnostics = now + self.diagnostics_period_s
-            self._publish_diagnostics(*self._status())
 
     def _finish_run(self, now: float) -> None:
         wall = now - self.wall_start
@@ -726,16 +398,19 @@ class SimulatorNode(SimulatorReporting, CommandIntake, SimulatorParameters, Node
             self.done.set_result(code)
 
 
+SUMMARY = """\
+The Cosserat-rod plant (hardware's stand-in): steps the rod (BDF2 in time, RK4 in arc length,
+shooting on the base wrench), publishes each segment's local strain state (v, u) on
+<ns>/segment_<k>/state and applies each segment's command from <ns>/segment_<k>/command. In
+lockstep it waits for every command of a step (or command_timeout_s); in realtime it steps
+on the wall clock. It knows no scenario, reference or gain."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    from rclpy.signals import SignalHandlerOptions
+    from arm_interface.ros_lifecycle import StopSignal, close_node, freeze_heap, start_node_process
 
-    from arm_interface.ros_params import StopSignal, close_node, die_with_parent, freeze_heap
-    from arm_interface.ros_time import harden_time_source
-
-    die_with_parent()
-    harden_time_source()  # before any node: a /clock must not end this one
-    rclpy.init(args=sys.argv if argv is None else argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    start_node_process("simulator", argv, package="cosserat_sim", summary=SUMMARY,
+                       example="--ros-args -r __ns:=/arm -p arm:=hydrogel -p duration:=10.0")
     stop = StopSignal()
     node = executor = None
     code = EXIT_OK

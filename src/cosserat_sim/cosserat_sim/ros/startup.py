@@ -30,6 +30,15 @@ CONTROLLER_NAME = re.compile(
     r"^(?:.*/)?(?:segment_controller_([1-9][0-9]*)|segment_([1-9][0-9]*)_controller)$")
 
 
+def wait_descriptor():
+    """The ``wait_for_subscribers`` parameter's descriptor (read-only, described)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    return ParameterDescriptor(read_only=True, description=(
+        "who must be matched before step 0: controllers (every segment's), "
+        "segment_controller_<k>, recorder or any node's name; [''] for none"))
+
+
 @dataclass
 class WaitList:
     """A parsed ``wait_for_subscribers`` list."""

@@ -8,8 +8,9 @@ Only the reference node (and tools that rebuild a reference, such as ``soft-arm 
 does, so the distributed and in-process runs see identical section properties.
 
 The ROS helpers every package uses (declare_typed, one_line, config_errors, exit_on_config_error,
-EXIT_CONFIG, make_executor, spin_until) live in arm_interface.ros_params; they are re-exported
-here for the importers outside the ROS packages that have not moved yet.
+EXIT_CONFIG in arm_interface.ros_params; EXECUTORS, make_executor, spin_until in
+arm_interface.ros_executor) are re-exported here for the importers outside the ROS packages
+that have not moved yet.
 """
 from __future__ import annotations
 
@@ -20,22 +21,25 @@ stop_quietly_while_starting("reference_gen.ros.reference_node", "reference")
 
 from dataclasses import dataclass  # noqa: E402
 
-from reference_gen.scenarios import DEFAULT_RAMP_TIME
-from arm_interface.ros_params import (  # noqa: F401 - re-exported (see the module docstring)
-    ARM_PARAMETERS,
+from arm_interface.ros_executor import (  # noqa: F401 - re-exported (see the module docstring)
     EXECUTORS,
+    make_executor,
+    spin_until,
+)
+from arm_interface.ros_params import (  # noqa: F401 - re-exported (see the module docstring)
+    ARM_PARAMETER_TEXT,
+    ARM_PARAMETERS,
     EXIT_CONFIG,
     ArmParameters,
     arm_from_parameters,
     config_errors,
     declare_typed,
     exit_on_config_error,
-    make_executor,
     one_line,
     resolve_namespace,
     ros_parameter_args,
-    spin_until,
 )
+from reference_gen.scenarios import DEFAULT_RAMP_TIME
 
 #: Parameters of the reference node (name -> default): the arm's, plus the scenario's.
 #: 0 / "" mean "the preset's" / "the scenario's".
@@ -48,6 +52,16 @@ RUN_PARAMETERS: dict[str, object] = {
     "ramp_time": DEFAULT_RAMP_TIME,
     #: the keyframes file of scenario "trajectory" (reference_gen.trajectory)
     "trajectory_file": "",
+}
+
+#: what each run parameter is (its --help and ``ros2 param describe``)
+RUN_PARAMETER_TEXT: dict[str, str] = {
+    **ARM_PARAMETER_TEXT,
+    "scenario": "bending, torsion, shear, extension, goal or trajectory",
+    "amplitude_scale": "a number >= 0: the reference's deviation from the undeformed strain "
+                       "times this (0: the scenario's own)",
+    "ramp_time": "a number >= 0 (s): the ramp-in from the undeformed strain (0: none)",
+    "trajectory_file": "the keyframes file of scenario trajectory (a YAML path)",
 }
 
 #: references that are none of the paper's scenarios: "goal" holds the rest pose and takes
@@ -142,6 +156,7 @@ def scenario_tip_radius(p: RunParameters) -> float:
 def declare_run_parameters(node) -> RunParameters:
     """Declare RUN_PARAMETERS on an rclpy node and return their values (types checked:
     ParameterError; the values themselves are checked by run_scenario)."""
-    values = {name: declare_typed(node, name, default) for name, default in RUN_PARAMETERS.items()}
+    values = {name: declare_typed(node, name, default, RUN_PARAMETER_TEXT.get(name, ""))
+              for name, default in RUN_PARAMETERS.items()}
     values["namespace"] = resolve_namespace(node, values["namespace"])
     return RunParameters(**values)

@@ -19,7 +19,6 @@ from arm_interface.ros_wire import qos_profile
 from reference_gen.goal_server import pose_request, shape_request
 
 
-
 def _stamp_ns(stamp) -> int:
     return int(stamp.sec) * wire.NS_PER_S + int(stamp.nanosec)
 

@@ -59,18 +59,12 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from arm_interface import command_auth, wire
-from arm_interface.ros_wire import pack_reference, qos_profile
 from arm_interface.config import ParameterError
-from arm_interface.ros_params import (
-    DriverWatch,
-    StopSignal,
-    close_node,
-    declare_typed,
-    exit_on_config_error,
-    freeze_heap,
-    make_executor,
-    spin_until,
-)
+from arm_interface.ros_executor import make_executor, spin_until
+from arm_interface.ros_lifecycle import StopSignal, close_node, freeze_heap
+from arm_interface.ros_liveness import DriverWatch
+from arm_interface.ros_params import declare_typed, exit_on_config_error
+from arm_interface.ros_wire import pack_reference, qos_profile
 from reference_gen.ros import SOURCES, declare_run_parameters, run_scenario
 
 #: topic (under the namespace) of the scenario description
@@ -239,16 +233,17 @@ class ReferenceNode(Node):
             self._publish_window(self.window_start + max(1, (end - self.window_start) // 2))
 
 
+SUMMARY = """\
+The strain references of every segment: a scenario (bending, torsion, shear, extension), a
+keyframes file (trajectory_file) or goals planned into strains (goals_file, or goals sent on
+<ns>/goal), published ahead (horizon_s) on <ns>/segment_<k>/reference, transient-local."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    from rclpy.signals import SignalHandlerOptions
+    from arm_interface.ros_lifecycle import start_node_process
 
-    from arm_interface.ros_params import die_with_parent
-    from arm_interface.ros_time import harden_time_source
-
-    die_with_parent()
-    harden_time_source()  # before any node: a /clock must not end this one
-    rclpy.init(args=sys.argv if argv is None else argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    start_node_process("reference", argv, package="reference_gen", summary=SUMMARY,
+                       example="--ros-args -r __ns:=/arm -p scenario:=bending")
     stop = StopSignal()
     node = executor = None
     try:

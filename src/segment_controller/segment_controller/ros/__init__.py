@@ -12,7 +12,8 @@ def declare_gain_parameters(node):
     from arm_interface.ros_params import declare_typed
     from segment_controller.law import DEFAULT_GAINS, ControlGains
 
-    preset = declare_typed(node, "gains", DEFAULT_GAINS)
+    preset = declare_typed(node, "gains", DEFAULT_GAINS,
+                           "a gain preset (integral, paper) that p1..i2 start from")
     base = asdict(check_gains(preset))
     values = {f.name: declare_typed(node, f.name, float(base[f.name]),
                                     "a gain >= 0 (finite); takes effect at the next state",

@@ -47,43 +47,34 @@ stop_quietly_while_starting("segment_controller.ros.controller_node", "segment_c
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.task import Future
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from arm_interface import command_auth, intake, wire
-from arm_interface.ros_wire import (
-    WireError,
-    qos_profile,
-    sign_diagnostics,
-    stamp_ns,
-    unpack_measurement,
-    unpack_state,
-)
 from arm_interface.config import ParameterError
+from arm_interface.ros_executor import make_executor, spin_until
+from arm_interface.ros_lifecycle import StopSignal, close_node, freeze_heap
+from arm_interface.ros_liveness import DriverWatch
 from arm_interface.ros_params import (
-    DriverWatch,
-    StopSignal,
     arm_from_parameters,
-    close_node,
     declare_arm_parameters,
     declare_typed,
     exit_on_config_error,
-    freeze_heap,
-    make_executor,
-    spin_until,
 )
-from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader, all_finite
+from arm_interface.ros_wire import WireError, qos_profile
+from arm_interface.wire_bytes import SegmentCommandWriter, SegmentReader
 from reference_gen.scenarios import SegmentReference
 from segment_controller.deadline import DeadlineMonitor
 from segment_controller.law import LAW_BACKENDS, SegmentController
 from segment_controller.ros import declare_gain_parameters
+from segment_controller.ros.command_readers import CommandReaders
 from segment_controller.ros.parameters import declare_estimator, declare_law_options, retune
 from segment_controller.ros.reference_windows import (
     STAMP_TOLERANCE_NS,
@@ -91,30 +82,8 @@ from segment_controller.ros.reference_windows import (
     ReferenceWindows,
     UntaggedWindow,
 )
-
-#: kinds of rejected message a controller reports (arm_interface.intake)
-REJECTION_KINDS = (intake.MALFORMED, intake.UNTAGGED, intake.REPLAYED, intake.LAYOUT,
-                   intake.NONFINITE)
-#: s of wall time a controller waits for its command readers beyond the first before answering
-COMMAND_READERS_WAIT_S = 5.0
-#: s between two /diagnostics messages of a controller's rejections while they grow
-REJECTIONS_PERIOD_S = 1.0
-
-
-@dataclass(frozen=True)
-class _Measurement:
-    """One segment's received sample, as SegmentEstimator.update takes it (the fields of
-    cosserat_sim.sensors.SegmentMeasurement; the controller does not import the plant).
-    spans (k,) (first, last) global nodes; strain (k, 6); rate (k, 6) or None."""
-
-    t: float
-    segment: int
-    spans: tuple
-    strain: np.ndarray
-    rate: np.ndarray | None
-
-
-NODE_NAME = "segment_controller"
+from segment_controller.ros.state_intake import Measurement, StateIntake
+from segment_controller.ros.status import NODE_NAME, StatusReporting
 
 
 def node_name(args: list[str] | None = None) -> str:
@@ -142,16 +111,26 @@ def node_name(args: list[str] | None = None) -> str:
         probe.destroy_node()
 
 
-class SegmentControllerNode(Node):
+class SegmentControllerNode(StateIntake, StatusReporting, CommandReaders, Node):
+    """The law of one segment over DDS (module docstring); the state callbacks, the status
+    reporting and the command-reader wait are its mixins (state_intake, status,
+    command_readers)."""
+
+
     def __init__(self, name: str = NODE_NAME) -> None:
         super().__init__(name)
         self.segment_index = declare_typed(self, "segment", 0, "an integer in 1..n_segments")
         gains = declare_gain_parameters(self)
-        timing = declare_typed(self, "timing", "sampled")
+        timing = declare_typed(self, "timing", "sampled",
+                              "sampled: the law on the state at t_i, held over the step")
         if timing != "sampled":
             raise ParameterError("timing", f"expected 'sampled' over the wire, got {timing!r}")
-        reference_rate = declare_typed(self, "reference_rate", "bdf")
-        law_backend = declare_typed(self, "law_backend", "compiled")
+        reference_rate = declare_typed(self, "reference_rate", "bdf",
+                                      "bdf (the reference's rate by BDF2 over its samples) or "
+                                      "analytic")
+        law_backend = declare_typed(self, "law_backend", "compiled",
+                                   "compiled (segment_controller.law_kernel) or python (numpy): "
+                                   "the same floats")
         if law_backend not in LAW_BACKENDS:
             raise ParameterError("law_backend", f"expected one of {', '.join(LAW_BACKENDS)}, got "
                                                 f"{law_backend!r}")
@@ -218,65 +197,6 @@ class SegmentControllerNode(Node):
             + ("" if self.deadline is None else
                f", answers due within {1e3 * self.deadline.deadline_s:g} ms (real time)"))
 
-    def _measurement(self, msg: JointState):
-        """(t, SegmentMeasurement or None for a gap) of a state, for the estimator.
-        Raises WireError."""
-        t, spans, strain, rate = unpack_measurement(msg)
-        if not spans:
-            return t, None
-        if spans[0][0] < self.nodes[0] or spans[-1][1] > self.nodes[-1] or any(
-                a > b for a, b in spans):
-            raise WireError(f"state channels {spans} are not within this segment's nodes "
-                            f"{self.nodes[0]}..{self.nodes[-1]}")
-        return t, _Measurement(t, self.segment_index, spans, strain, rate)
-
-    def _guard(self, callback):
-        """``callback`` that survives any message (arm_interface.intake.guarded)."""
-        return intake.guarded(callback, self._on_callback_error)
-
-    def _on_callback_error(self, exc: BaseException) -> None:
-        self._rejected(intake.MALFORMED, f"rejected a message that could not be read "
-                                         f"({type(exc).__name__}: {exc})")
-
-    def _rejected(self, kind: str, line: str) -> None:
-        """Count one rejected message of ``kind`` and say so (throttled: a flood is one line a
-        second, the counts go to /diagnostics)."""
-        count = self.rejections.add(kind)
-        self.get_logger().warning(f"{line} ({count} {kind} so far)", throttle_duration_sec=1.0)
-
-    @property
-    def rejected_states(self) -> int:
-        """States dropped because their tag does not verify."""
-        return self.rejections.counts[intake.UNTAGGED]
-
-    def _publish_status(self, level: bytes, message: str, values: dict) -> None:
-        """One status of this controller on /diagnostics, stamped with the newest state
-        answered, signed with the segment key."""
-        msg = DiagnosticArray()
-        if self.last_stamp_ns is not None:
-            msg.header.stamp.sec, msg.header.stamp.nanosec = wire.split_nanoseconds(
-                self.last_stamp_ns)
-        msg.status = [DiagnosticStatus(
-            level=level, name=f"soft_arm/{NODE_NAME}_{self.segment_index}", message=message,
-            hardware_id=f"{NODE_NAME}_{self.segment_index}",
-            values=[KeyValue(key=key, value=str(v)) for key, v in values.items()])]
-        if self.key is not None:
-            sign_diagnostics(self.key, msg)
-        self.diagnostics_pub.publish(msg)
-
-    def publish_rejections(self, now: float, final: bool = False) -> None:
-        """The rejection counts on /diagnostics (signed with the segment key), when they grew
-        and REJECTIONS_PERIOD_S passed since the last report, or at exit (``final``)."""
-        if not self.rejections.unpublished() and not (final and self.rejections.total):
-            return
-        if not final and now < self.next_rejections_report:
-            return
-        self.next_rejections_report = now + REJECTIONS_PERIOD_S
-        self.rejections.published()
-        values = self.rejections.as_values(REJECTION_KINDS)
-        self._publish_status(DiagnosticStatus.WARN, f"{values['rejected_messages']} messages "
-                             f"rejected" + (" (final)" if final else ""), values)
-
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
             trajectory = ReferenceWindow(msg, self.nodes, self.key)
@@ -328,33 +248,6 @@ class SegmentControllerNode(Node):
                 else self.last_stamp_ns / 1e9, **new})
         return SetParametersResult(successful=True)
 
-    def expected_command_readers(self) -> int:
-        """Readers of the command topic to be matched before the first answer: a volatile
-        writer's samples published before a reader matched never reach it, and a recorder that
-        misses a restarted controller's first command holds a lockstep driver back."""
-        if self.command_readers >= 0:
-            return self.command_readers
-        recorder = self.count_publishers(self.params.namespace + wire.RECORDER_ACK_SUFFIX) > 0
-        return 2 if recorder else 1
-
-    def command_readers_matched(self, now: float) -> bool:
-        """Whether the command writer has matched its expected readers; after
-        COMMAND_READERS_WAIT_S with at least one matched, go on (a stranger's recorder/ack
-        publisher must not keep the segment silent) and say so."""
-        matched = self.pub.get_subscription_count()
-        expected = self.expected_command_readers()
-        if matched >= expected:
-            return True
-        if self.readers_wait_start is None:
-            self.readers_wait_start = now
-        if matched >= 1 and now - self.readers_wait_start > COMMAND_READERS_WAIT_S:
-            self.get_logger().warning(
-                f"segment {self.segment_index}: {matched} of {expected} command readers matched "
-                f"after {COMMAND_READERS_WAIT_S:g} s: answering; a reader matched later misses "
-                f"the commands before it")
-            return True
-        return False
-
     def subscribe_state(self) -> None:
         """Subscribe to the own state topic: called once the reference is held, so a simulator
         that sees this subscription matched knows the controller can answer step 0."""
@@ -383,55 +276,6 @@ class SegmentControllerNode(Node):
         if self.deadline is not None:
             self.deadline.reset()
 
-    def _on_state_bytes(self, data: bytes) -> None:
-        """A state's bytes: the expected full layout (every node, with rates) is read from numpy
-        views; anything else (sparse or rate-less sensing, gaps, a stranger) is deserialized
-        and goes through _on_state, which names what is wrong."""
-        fast = None
-        if self.estimator is None:
-            try:
-                fast = self.state_reader.read(data)
-            except Exception:  # noqa: BLE001 - any bytes: the general path names what is wrong
-                fast = None
-        if fast is None:
-            from rclpy.serialization import deserialize_message
-
-            try:
-                msg = deserialize_message(data, JointState)
-            except Exception as exc:  # noqa: BLE001 - bytes no JointState
-                self._rejected(intake.MALFORMED, f"rejected state: not a JointState ({exc})")
-                return
-            self._on_state(msg)
-            return
-        view, strain = fast
-        t_ns = view.stamp_ns
-        if self.key is not None:
-            if not self.state_reader.tagged_by(self.key, view):
-                self._untagged_state(t_ns)
-                return
-            if not self._fresh_state(t_ns):
-                return
-        elif t_ns == self.last_stamp_ns:
-            return  # a repeat: answered already
-        self.driver.arm()
-        rate = view.velocity.reshape(-1, 6)  # read-only, on the bytes: the law keeps no rate
-        if not all_finite(strain, rate):
-            self._rejected(intake.NONFINITE, f"rejected state at t = {t_ns / 1e9:.6f} s: NaN or "
-                                             f"Inf")
-            return
-        self._answer(t_ns, strain, rate, None)
-
-    def _fresh_state(self, t_ns: int) -> bool:
-        """Whether a tagged state stamped ``t_ns`` is newer than every one accepted (then it is
-        accepted); else it is a replay, counted, and the law does not restart on it."""
-        if self.freshness.is_fresh("state", t_ns):
-            self.freshness.accept("state", t_ns)
-            return True
-        self._rejected(intake.REPLAYED, (
-            f"rejected state at t = {t_ns / 1e9:.6f} s: not newer than the newest accepted "
-            f"(t = {self.freshness.newest('state') / 1e9:.6f} s), a replay"))
-        return False
-
     def _late(self, t: float, taken_up: float) -> bool:
         """Whether the answer to the state stamped t (s), taken up at ``taken_up`` (monotonic
         s), goes out late (DeadlineMonitor); says so, throttled."""
@@ -445,38 +289,8 @@ class SegmentControllerNode(Node):
                 throttle_duration_sec=1.0)
         return late
 
-    def _untagged_state(self, t_ns: int) -> None:
-        self._rejected(intake.UNTAGGED, f"dropped a state at t = {t_ns / 1e9:.6f} s not tagged "
-                                        f"by the matched driver")
-
-    def _on_state(self, msg: JointState) -> None:
-        t_ns = stamp_ns(msg)
-        if self.key is not None:
-            if not command_auth.verify(self.key, t_ns, msg.name,
-                                       bytes(msg.position) + bytes(msg.velocity),
-                                       msg.header.frame_id):
-                self._untagged_state(t_ns)
-                return
-            if not self._fresh_state(t_ns):
-                return
-        elif t_ns == self.last_stamp_ns:
-            return  # a repeat: answered already
-        self.driver.arm()
-        strain = rate = measurement = None
-        try:
-            if self.estimator is not None:
-                _, measurement = self._measurement(msg)
-            else:
-                _, nodes, strain, rate = unpack_state(msg)
-                if nodes != self.nodes:
-                    raise WireError(f"state covers nodes {nodes}, this segment owns {self.nodes}")
-        except WireError as exc:
-            self._rejected(intake.LAYOUT, f"rejected state at t = {t_ns / 1e9:.6f} s: {exc}")
-            return
-        self._answer(t_ns, strain, rate, measurement)
-
     def _answer(self, t_ns: int, strain: np.ndarray | None, rate: np.ndarray | None,
-                measurement: "_Measurement | None") -> None:
+                measurement: "Measurement | None") -> None:
         """Run the law on the state stamped ``t_ns`` (ns): strain and rate (n, 6) of every
         node, or the estimator's ``measurement`` (None: a gap); publish the command."""
         t = t_ns / 1e9
@@ -527,16 +341,20 @@ class SegmentControllerNode(Node):
         self.answered += 1
 
 
+SUMMARY = """\
+One segment's decentralized inverse-dynamics controller: local sensing and local actuation.
+Takes its segment's strain state from <ns>/segment_<k>/state and reference from
+<ns>/segment_<k>/reference, and answers every state with the segment's actuation (force and
+moment per node) on <ns>/segment_<k>/command, from its own gains and its own model of its
+sections. One process per segment; its node name is segment_controller_<k>."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    from rclpy.signals import SignalHandlerOptions
+    from arm_interface.ros_lifecycle import start_node_process
 
-    from arm_interface.ros_params import die_with_parent
-    from arm_interface.ros_time import harden_time_source
-
-    die_with_parent()
-    harden_time_source()  # before any node: a /clock must not end this one
-    rclpy.init(args=sys.argv if argv is None else argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    start_node_process("segment_controller", argv, package="segment_controller",
+                       summary=SUMMARY, example="--ros-args -r __ns:=/arm -r "
+                       "__node:=segment_controller_3 -p segment:=3 -p arm:=hydrogel")
     stop = StopSignal()
     node = executor = None
     code = 0

@@ -18,7 +18,8 @@ def declare_law_options(node) -> LawOptions | None:
     ``max_force`` N, ``max_moment`` N m, ``adaptation_time`` s; all 0 (the default): no
     options, the law as before."""
     values = {"actuator_lag": declare_typed(node, "actuator_lag", 0.0, "a number >= 0 (s)"),
-              "lag_inversion": declare_typed(node, "lag_inversion", "full"),
+              "lag_inversion": declare_typed(node, "lag_inversion", "full",
+                                             "full or feedforward: what inverts actuator_lag"),
               "max_force": declare_typed(node, "max_force", 0.0, "a number >= 0 (N)"),
               "max_moment": declare_typed(node, "max_moment", 0.0, "a number >= 0 (N m)"),
               "adaptation_time": declare_typed(node, "adaptation_time", 0.0,
@@ -36,7 +37,8 @@ def declare_estimator(node, segment) -> SegmentEstimator | None:
     """``estimator`` (default false: the state is used as it comes, full sensing with rates
     only) and its EstimatorSettings fields (defaults: EstimatorSettings()). With it the node
     takes sparse channels, states without rates and gaps (a dropped sample: empty names)."""
-    on = declare_typed(node, "estimator", False)
+    on = declare_typed(node, "estimator", False,
+                      "a boolean: estimate every node's strain from sparse channels")
     base = EstimatorSettings()
     values = {name: declare_typed(node, name, getattr(base, name), expected)
               for name, expected in (("filter_time_constant", "a number >= 0 (s)"),

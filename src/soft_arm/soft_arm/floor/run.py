@@ -92,7 +92,7 @@ def floor_commands(s: FloorSettings, n_segments: int) -> list[tuple[str, list[st
 
 
 def _env(s: FloorSettings) -> dict[str, str]:
-    from arm_interface.ros_params import PARENT_PID_ENV
+    from arm_interface.ros_lifecycle import PARENT_PID_ENV
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=child_pythonpath(), PYTHONUNBUFFERED="1")

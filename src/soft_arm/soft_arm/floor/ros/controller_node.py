@@ -34,13 +34,14 @@ from trajectory_msgs.msg import JointTrajectory
 
 from arm_interface import wire
 from arm_interface.config import ParameterError
-from arm_interface.ros_params import (DriverWatch, arm_from_parameters, declare_arm_parameters,
-                                      declare_typed, spin_until)
+from arm_interface.ros_executor import spin_until
+from arm_interface.ros_liveness import DriverWatch
+from arm_interface.ros_params import arm_from_parameters, declare_arm_parameters, declare_typed
 from arm_interface.ros_wire import qos_profile
 
+from ..lockstep import cdr_stamp_ns
 from . import messages
 from .lifecycle import run_node, say_result
-from ..lockstep import cdr_stamp_ns
 
 
 class TwinController(Node):

@@ -41,19 +41,18 @@ from std_msgs.msg import Int64, String
 from visualization_msgs.msg import MarkerArray
 
 from arm_interface import wire
-from arm_interface.ros_params import (advertise_driver, arm_from_parameters,
-                                      declare_arm_parameters, declare_typed, leased_qos,
-                                      spin_until)
+from arm_interface.ros_executor import spin_until
+from arm_interface.ros_liveness import advertise_driver, leased_qos
+from arm_interface.ros_params import arm_from_parameters, declare_arm_parameters, declare_typed
 from arm_interface.ros_wire import qos_profile, time_msg_from_ns
-from cosserat_sim.ros.startup import (RECORDER_ACK_SUFFIX, WaitList, missing_subscribers,
-                                      vanished)
+from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX, WaitList, missing_subscribers, vanished
 
+from ..lockstep import DriverLockstep, cdr_stamp_ns
 from . import messages
 from .lifecycle import run_node, say_result
-from ..lockstep import DriverLockstep, cdr_stamp_ns
 
 EXIT_OK, EXIT_RUN_FAILED, EXIT_STARTUP_FAILED = 0, 1, 2
-ACK_DISCOVERY_S = 2.0  #: as cosserat_sim.ros.simulator_node: s to wait for the ack publisher
+ACK_DISCOVERY_S = 2.0  #: as cosserat_sim.ros.sim_startup: s to wait for the ack publisher
 WATCH_PERIOD_S = 0.05  #: s between checks (start-up, timeouts): the simulator's watchdog period
 GRAPH_PERIOD_S = 0.5  #: s between checks that the recorder is still there, as the simulator's
 

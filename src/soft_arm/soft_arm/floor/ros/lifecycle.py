@@ -1,6 +1,7 @@
-"""How a twin process starts, spins and ends: as the real nodes do (arm_interface.ros_params:
-die with the launcher, a clean stop on SIGINT/SIGTERM, configuration errors in one line, the
-node's executor from ``make_executor``, teardown with ``close_node``), and what it tells its
+"""How a twin process starts, spins and ends: as the real nodes do (arm_interface.ros_lifecycle:
+crash stacks, die with the launcher, a clean stop on SIGINT/SIGTERM, teardown with
+``close_node``; arm_interface.ros_params: configuration errors in one line;
+arm_interface.ros_executor: the node's executor from ``make_executor``), and what it tells its
 runner: one line ``floor-result {json}`` on stdout when it ends (soft_arm.floor.run reads it);
 on SIGUSR1 every thread's stack, on stderr (faulthandler), for a process that does not end; a
 teardown that hangs is cut short after TEARDOWN_S (the stacks printed, the exit status kept).
@@ -39,10 +40,17 @@ def run_node(prog: str, build: Callable, spin: Callable) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
-    from arm_interface.ros_params import (StopSignal, close_node, die_with_parent,
-                                          exit_on_config_error, make_executor)
+    from arm_interface.ros_executor import make_executor
+    from arm_interface.ros_lifecycle import (
+        StopSignal,
+        close_node,
+        die_with_parent,
+        enable_crash_stacks,
+    )
+    from arm_interface.ros_params import exit_on_config_error
     from arm_interface.ros_time import harden_time_source
 
+    enable_crash_stacks()
     die_with_parent()
     harden_time_source()  # before any node: a /clock must not end this one
     try:  # SIGUSR1 prints every thread's stack to the log (the runner asks before it escalates)

@@ -27,16 +27,17 @@ from rclpy.task import Future
 from std_msgs.msg import Int64
 
 from arm_interface import wire
+from arm_interface.bag_writer import message_class
 from arm_interface.config import ParameterError
-from arm_interface.ros_params import (DRIVER_ALIVE_SUFFIX, DriverWatch, declare_typed,
-                                      leased_qos, resolve_namespace, spin_until)
+from arm_interface.ros_executor import spin_until
+from arm_interface.ros_liveness import DRIVER_ALIVE_SUFFIX, DriverWatch, leased_qos
+from arm_interface.ros_params import declare_typed, resolve_namespace
 from arm_interface.ros_wire import qos_profile
-from cosserat_sim.ros.bag_writer import message_class
 from cosserat_sim.ros.recorder_node import RECORD_DEPTH
 from cosserat_sim.ros.startup import RECORDER_ACK_SUFFIX
 
-from .lifecycle import run_node, say_result
 from ..lockstep import RecorderAcks, cdr_stamp_ns
+from .lifecycle import run_node, say_result
 
 SLICE_S = 0.1  #: the real recorder's executor slice (events)
 ACK_REPEAT_S = 0.25  #: the real recorder repeats its newest acknowledgement this often
