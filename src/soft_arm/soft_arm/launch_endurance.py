@@ -25,8 +25,11 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-_STEP = re.compile(r"\bstep (\d+)/(\d+)")
-_HARDER = re.compile(r"sent (SIGTERM|SIGKILL) to|exited with status -9|escalating to")
+#: a progress line: the launcher's "step i/n", or the simulator's own "progress i/n" (ros2 launch)
+_STEP = re.compile(r"\b(?:step|progress) (\d+)/(\d+)")
+#: a node stopped harder than SIGINT, by either launcher, or one that died
+_HARDER = re.compile(r"sent (SIGTERM|SIGKILL) to|sending signal 'SIG(TERM|KILL)'|"
+                     r"process has died")
 LAUNCH_TIMEOUT_S = 300.0
 
 
