@@ -29,6 +29,8 @@ RESEND_S = 3.0
 FINAL_STATES = ("reached", "rejected", "aborted")
 #: s without a subscriber on the goal topic after which the system is taken to be gone
 GONE_S = 2.0
+#: s the goal waits for every reader on the graph (the recorder's) to match its writer
+READERS_WAIT_S = 3.0
 
 
 class GoalInputError(ValueError):
@@ -127,6 +129,18 @@ def _answerer(node, goal_topic: str, status_topic: str) -> bool:
                for i in node.get_subscriptions_info_by_topic(goal_topic))
 
 
+def _all_readers_matched(node, pub, goal_topic: str, namespace: str) -> bool:
+    """Whether ``pub`` has matched every subscriber of ``goal_topic`` on the graph, and the
+    namespace's recorder, when it is on the graph, is one of them."""
+    from arm_interface import wire
+
+    readers = node.get_subscriptions_info_by_topic(goal_topic)
+    ns = wire.normalize_namespace(namespace)
+    recorder_up = ("recorder", ns) in node.get_node_names_and_namespaces()
+    recorder_reads = any((i.node_name, i.node_namespace) == ("recorder", ns) for i in readers)
+    return pub.get_subscription_count() >= len(readers) and (recorder_reads or not recorder_up)
+
+
 def _header(header, stamp_ns: int, frame: str) -> None:
     header.stamp.sec, header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
     header.frame_id = frame
@@ -189,6 +203,12 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return EXIT_USAGE
         for _ in range(10):  # both ends of the match settle before the goal goes out
+            rclpy.spin_once(node, timeout_sec=0.02)
+        # the goal is volatile: every reader on the graph (the recorder's too) must have matched
+        # this writer, or the bag lacks the goal the run answered
+        matched_by = time.monotonic() + READERS_WAIT_S
+        while not _all_readers_matched(node, pub, topic, args.namespace) and \
+                time.monotonic() < matched_by:
             rclpy.spin_once(node, timeout_sec=0.02)
         pub.publish(msg)
         sent = time.monotonic()

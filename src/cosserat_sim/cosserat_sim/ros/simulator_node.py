@@ -120,6 +120,8 @@ from cosserat_sim.simulator import RodSimulator
 MODES = ("lockstep", "realtime")
 #: s, the rod kernel's first compile on a 2-core machine (said at start-up when it will run)
 KERNEL_COMPILE_S = 15.0
+#: s the ending node waits for its readers to acknowledge its last samples
+DELIVERY_TIMEOUT_S = 2.0
 
 
 class SimulatorNode(SimulatorStartup, SimulatorStep, RecordWindow, SimulatorReporting,
@@ -376,6 +378,21 @@ class SimulatorNode(SimulatorStartup, SimulatorStep, RecordWindow, SimulatorRepo
         self._publish_diagnostics(DiagnosticStatus.ERROR, message, extra)
         self._finish(code)
 
+    def deliver_last_samples(self, timeout_s: float) -> bool:
+        """Wait (at most ``timeout_s``) until every reliable reader acknowledged this node's
+        last samples, its final status among them: a sample lost on the way is sent again only
+        while its writer lives. True when all were acknowledged."""
+        from rclpy.duration import Duration
+
+        end = wallclock.monotonic() + timeout_s
+        delivered = True
+        for pub in (self.diagnostics_pub, self.clock_pub, self.backbone_pub,
+                    *self.state_pubs.values()):
+            left = max(0.0, end - wallclock.monotonic())
+            delivered = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and \
+                delivered
+        return delivered
+
     def stop_requested(self, signal_name: str) -> None:
         """SIGINT/SIGTERM: a clean stop (exit 0), said on /diagnostics."""
         if self.done.done():
@@ -428,6 +445,7 @@ def main(argv: list[str] | None = None) -> int:
             node.stop_requested(stop.signal_name or "shutdown")
         code = int(node.done.result())
         # let reliable writers deliver the last samples before the process goes away
+        node.deliver_last_samples(DELIVERY_TIMEOUT_S)
         spin_until(executor, None, timeout_s=0.5)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         code = EXIT_OK if node is None or not node.done.done() else int(node.done.result())
