@@ -96,7 +96,6 @@ class DriverWatch:
         self.seen = False
         self.armed = False
         self.last_beat: float | None = None
-        self.last_data = -1.0  #: when the driver's data last arrived (-1: never)
         self.beats = 0
         self.absent_since: float | None = None
         self.lost = False
@@ -115,23 +114,15 @@ class DriverWatch:
         self.last_beat = self._clock()
         self.beats += 1
 
-    def alive(self) -> None:
-        """The driver's data (a state) arrived: as good a sign of life as its heartbeat, whose
-        samples may queue behind a flood of data on a loaded machine."""
-        self.last_data = self._clock()
-
     def check(self) -> bool:
         """True once the driver is lost (after the watch was armed and the driver seen)."""
         now = self._clock()
         if self.lost or not self.armed or now < self._next:
             return self.lost
         self._next = now + self.period_s
-        if self.last_beat is not None and \
-                now - max(self.last_beat, self.last_data) > self.timeout_s:
+        if self.last_beat is not None and now - self.last_beat > self.timeout_s:
             self.lost = True
-            self.reason = (f"no heartbeat for {now - self.last_beat:.1f} s"
-                           + ("" if self.last_data < 0 else
-                              f", no state for {now - self.last_data:.1f} s"))
+            self.reason = f"no heartbeat for {now - self.last_beat:.1f} s"
         elif self.node.count_publishers(self.topic) > 0:
             self.seen, self.absent_since = True, None
         elif self.seen:

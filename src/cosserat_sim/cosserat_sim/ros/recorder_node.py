@@ -304,7 +304,6 @@ class RecorderNode(Node):
         if not self.sequence.take(k, stamp):
             return
         self.driver.arm()
-        self.driver.alive()
         ack = self.sequence.held_from_every_segment()
         if ack > self.acked_ns:
             self.acked_ns = ack

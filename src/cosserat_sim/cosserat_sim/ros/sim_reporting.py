@@ -148,7 +148,6 @@ class SimulatorReporting:
         if key is not None:
             sign_diagnostics(key, msg)
         self.diagnostics_pub.publish(msg)
-        self.last_diagnostics = msg
 
     def _publish_description(self) -> None:
         arm = self.arm

@@ -120,10 +120,8 @@ from cosserat_sim.simulator import RodSimulator
 MODES = ("lockstep", "realtime")
 #: s, the rod kernel's first compile on a 2-core machine (said at start-up when it will run)
 KERNEL_COMPILE_S = 15.0
-#: s the ending node waits for its readers to acknowledge its last samples (its StopSignal ends
-#: it 5 s after a stop signal), and between two sends of its final status meanwhile
-DELIVERY_TIMEOUT_S = 3.0
-ACK_POLL_S = 0.25
+#: s the ending node waits for its readers to acknowledge its last samples
+DELIVERY_TIMEOUT_S = 2.0
 
 
 class SimulatorNode(SimulatorStartup, SimulatorStep, RecordWindow, SimulatorReporting,
@@ -382,25 +380,18 @@ class SimulatorNode(SimulatorStartup, SimulatorStep, RecordWindow, SimulatorRepo
 
     def deliver_last_samples(self, timeout_s: float) -> bool:
         """Wait (at most ``timeout_s``) until every reliable reader acknowledged this node's
-        last samples, its final status among them. A sample lost on the way is sent again only
-        once the reader learns of it: from the writer's next periodic heartbeat, or at once
-        from a newer sample's sequence number; so the final status is published again every
-        ACK_POLL_S until all acknowledged (a reader may record it twice). True when all were."""
+        last samples, its final status among them: a sample lost on the way is sent again only
+        while its writer lives. True when all were acknowledged."""
         from rclpy.duration import Duration
 
         end = wallclock.monotonic() + timeout_s
-        publishers = (self.diagnostics_pub, self.clock_pub, self.backbone_pub,
-                      *self.state_pubs.values())
-        while True:
-            if all(pub.wait_for_all_acked(Duration(nanoseconds=int(max(
-                    0.0, min(ACK_POLL_S, end - wallclock.monotonic())) * 1e9)))
-                   for pub in publishers):
-                return True
-            if wallclock.monotonic() >= end:
-                return False
-            last = getattr(self, "last_diagnostics", None)
-            if last is not None:
-                self.diagnostics_pub.publish(last)
+        delivered = True
+        for pub in (self.diagnostics_pub, self.clock_pub, self.backbone_pub,
+                    *self.state_pubs.values()):
+            left = max(0.0, end - wallclock.monotonic())
+            delivered = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and \
+                delivered
+        return delivered
 
     def stop_requested(self, signal_name: str) -> None:
         """SIGINT/SIGTERM: a clean stop (exit 0), said on /diagnostics."""
