@@ -195,3 +195,79 @@ def test_a_run_whose_end_the_monitor_missed_is_judged_from_the_bag(tmp_path):
     summary, said = judge(short, view)
     assert summary.exit_code != 0
     assert "ended after step 0 of 20 without finishing" in summary.error
+
+
+def _bag_with_statuses(path: Path, n_segments: int, n_steps: int, statuses) -> Path:
+    """A real MCAP bag: every step's state on each segment, the backbone and /clock, and the
+    driver's statuses (message, level, values) on /diagnostics, one per 10 ms."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from geometry_msgs.msg import PoseArray
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from arm_interface.bag_writer import BagWriter
+
+    t0 = 1_700_000_000 * 10**9
+    with BagWriter(path) as bag:
+        topics = {f"/arm/segment_{k}/state": ("sensor_msgs/msg/JointState", JointState())
+                  for k in range(1, n_segments + 1)}
+        topics["/arm/backbone"] = ("geometry_msgs/msg/PoseArray", PoseArray())
+        topics["/clock"] = ("rosgraph_msgs/msg/Clock", Clock())
+        for name, (type_str, _) in topics.items():
+            bag.add_topic(name, type_str)
+        bag.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
+        for i in range(n_steps + 1):
+            for name, (_, msg) in topics.items():
+                bag.write(name, serialize_message(msg), t0 + i * 10**7)
+        for j, (message, level, values) in enumerate(statuses):
+            msg = DiagnosticArray()
+            msg.status = [DiagnosticStatus(
+                level=bytes([level]), name="soft_arm/simulator", message=message,
+                values=[KeyValue(key=key, value=str(v)) for key, v in values.items()])]
+            bag.write("/diagnostics", serialize_message(msg), t0 + j * 10**7)
+    return path
+
+
+def test_a_missed_end_takes_the_driver_statuses_from_the_bag(tmp_path):
+    pytest.importorskip("rclpy")
+    from soft_arm.launch_summary import summarize
+
+    settings = SimpleNamespace(namespace="/arm", mode="lockstep", driver=None, report=False,
+                               out=str(tmp_path), figures=False)
+    driver = _child(tmp_path, "simulator", "", 0)
+    seg = _child(tmp_path, "segment_controller_2",
+                 "[WARN] [5.0] [arm.segment_controller_2]: rejected state at t = 0.000000 s: "
+                 "state covers nodes (2,), this segment owns (3, 4)\n", 0)
+    # the monitor heard step 0 only; the bag holds every step and the statuses saying that
+    # both segments failed: the run is incomplete, with the controller's reason
+    bag = _bag_with_statuses(tmp_path / "failed", 2, 20, [
+        ("running", 0, {"step": 0, "n_steps": 20}),
+        ("finished: 20 steps: all segments failed [1, 2]", 0,
+         {"step": 20, "n_steps": 20, "failed_segments": "1,2", "all_segments_failed": "true"})])
+    view = DriverView(total=20)
+    view.state(0, 1.0)
+    said: list[str] = []
+    summary = summarize(settings, RunEnd(driver, [driver, seg], view), bag, 2, 20, True, 0,
+                        said.append)
+    assert summary.exit_code != 0, said
+    assert summary.error.startswith("run incomplete: segment_controller_2: rejected state"), \
+        summary.error
+    assert any("2 of its statuses read from the bag" in line for line in said), said
+    # the driver's ERROR status, recorded only: its message is the reason
+    bag = _bag_with_statuses(tmp_path / "error", 2, 20, [
+        ("solver error at step 4", 2, {"step": 3, "n_steps": 20})])
+    view = DriverView(total=20)
+    said = []
+    summary = summarize(settings, RunEnd(driver, [driver], view), bag, 2, 20, True, 0,
+                        said.append)
+    assert summary.error == "run incomplete: simulator: solver error at step 4", said
+    # a clean finish recorded only: complete
+    bag = _bag_with_statuses(tmp_path / "clean", 2, 20, [
+        ("finished: 20 steps", 0, {"step": 20, "n_steps": 20})])
+    view = DriverView(total=20)
+    said = []
+    summary = summarize(settings, RunEnd(driver, [driver], view), bag, 2, 20, True, 0,
+                        said.append)
+    assert summary.exit_code == 0 and summary.error is None, said
+    assert "bag complete: 21 samples on each of 3 topics" in said, said

@@ -29,6 +29,18 @@ class Skips:
 
 def messages(bag: Path, skips: Skips):
     """(topic, message) of every decodable message; returns (truncated reason, has_metadata)."""
+    it = recorded(bag, skips)
+    while True:
+        try:
+            _, topic, msg = next(it)
+        except StopIteration as stop:
+            return stop.value
+        yield topic, msg
+
+
+def recorded(bag: Path, skips: Skips, topics: frozenset[str] | None = None):
+    """(log time ns since the epoch, topic, message) of every decodable message, of ``topics``
+    only when given (the others are not decoded); returns (truncated reason, has_metadata)."""
     import yaml
     from rclpy.serialization import deserialize_message
 
@@ -55,6 +67,8 @@ def messages(bag: Path, skips: Skips):
                 cls = None
             entry = classes[m.channel_id] = (ch.topic if ch is not None else "?", cls)
         topic, cls = entry
+        if topics is not None and topic not in topics:
+            continue
         if cls is None:
             skips.add("undecodable", f"{topic}: unknown channel or message type")
             continue
@@ -63,7 +77,7 @@ def messages(bag: Path, skips: Skips):
         except Exception as exc:  # noqa: BLE001 - any bad CDR is one skipped message
             skips.add("undecodable", f"{topic}: {type(exc).__name__}: {exc}")
             continue
-        yield topic, msg
+        yield m.log_time, topic, msg
     truncated = "" if scan.complete else (scan.error or "no footer")
     return truncated, has_metadata
 

@@ -125,6 +125,20 @@ class DriverView:
         return (self.status or {}).get("values", {}).get("all_segments_failed") == "true"
 
 
+def driver_status_of(msg) -> tuple[str, int, str, dict[str, str]] | None:
+    """(name, level, message, values) of the driver status in a diagnostic_msgs/DiagnosticArray
+    (the first status named ``soft_arm/<driver>`` that carries ``step``), or None."""
+    for st in msg.status:
+        values = {kv.key: kv.value for kv in st.values}
+        if _DRIVER_STATUS.match(st.name) and not _OTHER_STATUS.match(st.name) \
+                and "step" in values:
+            level = st.level
+            level = int.from_bytes(level, "little") if isinstance(level, (bytes, bytearray)) \
+                else int(level)
+            return st.name, level, st.message, values
+    return None
+
+
 def _int(text) -> int | None:
     try:
         return int(float(text))
@@ -308,15 +322,9 @@ class WireMonitor:
             return
         if self.document_key is not None and not diagnostics_signed_by(self.document_key, msg):
             return
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            if _DRIVER_STATUS.match(st.name) and not _OTHER_STATUS.match(st.name) \
-                    and "step" in values:
-                level = st.level
-                level = int.from_bytes(level, "little") if isinstance(level, (bytes, bytearray)) \
-                    else int(level)
-                self.view.driver_status(st.name, level, st.message, values, now)
-                return
+        status = driver_status_of(msg)
+        if status is not None:
+            self.view.driver_status(*status, now)
 
     def verdict(self) -> str | None:
         """The tag verdict now (None: no key, or the driver tags), with the publisher count of

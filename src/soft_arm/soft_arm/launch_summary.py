@@ -6,6 +6,11 @@ controlled, or the bag lacks samples) leads with one reason: the first failing n
 error line, from its log (or the launcher's own line when the node could say nothing, e.g. a
 driver killed or stopped by a signal). Its figures are printed only marked partial, and
 metrics.json carries the reason (``run_incomplete``) beside the report's ``"complete": false``.
+
+The launcher's monitor may miss the end of a short run (it looks a few times a second, and a
+driver's samples leave with its participant); the bag, closed after the driver, then stands in:
+the driver statuses it recorded are read back into the monitor's view, and a driver that sent
+none is judged by the bag's states alone.
 """
 from __future__ import annotations
 
@@ -208,6 +213,28 @@ def check_complete(bag: Path, n_segments: int, n_steps: int, namespace: str, mod
     return verdict.problems
 
 
+def replay_driver_statuses(bag: Path, view) -> int:
+    """Give ``view`` (a DriverView) the driver statuses the bag recorded on /diagnostics, in
+    their order and at their receive times; how many. The recorder keeps only signed ones
+    when the run has a key, as the monitor believes only those. An unreadable bag gives none."""
+    from arm_interface import wire
+
+    from .bag_records import Skips, recorded
+    from .launch_monitor import driver_status_of
+
+    n = 0
+    offset = time.monotonic() - time.time()
+    try:
+        for log_ns, _, msg in recorded(bag, Skips(), frozenset({wire.DIAGNOSTICS_TOPIC})):
+            status = driver_status_of(msg)
+            if status is not None:
+                view.driver_status(*status, log_ns / 1e9 + offset)
+                n += 1
+    except Exception:  # noqa: BLE001 - no statuses to read: the bag's counts still decide
+        return n
+    return n
+
+
 @dataclass
 class Summary:
     exit_code: int
@@ -234,19 +261,33 @@ def summarize(s, end: RunEnd, bag: Path | None, n_segments: int, n_steps: int,
     metrics = report_dir = None
     report_failed = False
     have_bag = bag is not None and (bag / "metadata.yaml").exists()
+    replayed = 0
+    if have_bag and exited_cleanly and not finished and view.failed is None \
+            and view.stopped is None:
+        # the monitor takes what its readers hold a few times a second; a driver that ends
+        # between two takes may be gone (its samples with it) before the last: the bag,
+        # which the recorder closed after the driver, holds its statuses, failed segments
+        # included
+        seen = max(view.step, 0)
+        replayed = replay_driver_statuses(bag, view)
+        finished = view.finished or view.step >= view.total > 0
+        if replayed:
+            lines.append(f"the driver's final status was not heard here (last step seen: "
+                         f"{seen}); {replayed} of its statuses read from the bag")
     if have_bag and finished:
         lacking = check_complete(bag, n_segments, n_steps, s.namespace, s.mode,
                                  s.driver is not None, lines.append)
     elif have_bag and exited_cleanly and view.failed is None and view.stopped is None:
-        # the monitor takes what its readers hold a few times a second; a driver that ends
-        # between two takes may be gone (its samples with it) before the last: the bag,
-        # which the recorder closed after the driver, says whether the run got to its end
+        # nor did the bag hold a final status (a driver that does not send one): the bag's
+        # states say whether the run got to its end
         heard: list[str] = []
         if not check_complete(bag, n_segments, n_steps, s.namespace, s.mode,
                               s.driver is not None, heard.append):
             finished = True
-            lines.append(f"the driver's final status was not heard here (last step seen: "
-                         f"{max(view.step, 0)}); it exited 0 and the bag holds the whole run")
+            if not replayed:
+                lines.append(f"the driver's final status was not heard here (last step seen: "
+                             f"{max(view.step, 0)}); it exited 0 and the bag holds the whole "
+                             f"run")
             view.step = max(view.step, view.total)
             lines += heard
     if have_bag and s.report:
