@@ -72,7 +72,8 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.11",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
-    package_data={PACKAGE: ["node_parameters.json"]},  # the nodes' --help (node_help.py)
+    # the nodes' --help (node_help.py); the run's Fast DDS profile (dds_transport.py)
+    package_data={PACKAGE: ["node_parameters.json", "fastdds_loopback_udp.xml"]},
     data_files=DATA_FILES,
     install_requires=['numpy', 'scipy', 'pyyaml', 'mcap'],
     zip_safe=False,

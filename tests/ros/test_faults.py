@@ -471,8 +471,7 @@ def _processes_in_domain(domain_id: int) -> list[int]:
             environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
         except OSError:
             continue
-        if f"ROS_DOMAIN_ID={domain_id}".encode() in environ and \
-                b"ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in environ:
+        if f"ROS_DOMAIN_ID={domain_id}".encode() in environ:
             try:
                 cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
             except OSError:

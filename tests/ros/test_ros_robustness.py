@@ -266,6 +266,11 @@ def test_lost_reference_fails_segments_and_steps_on_at_full_speed(tmp_path, ros_
                  "--reference-horizon", "1.0", "--command-timeout", "0.5")
     try:
         run.wait_step(20)
+        # loopback UDP, no shared memory: Fast DDS's stalls the survivors of a SIGKILL
+        # (arm_interface.dds_transport)
+        for pid in run_processes(ros_domain_id, "_node"):
+            maps = Path(f"/proc/{pid}/maps").read_text()
+            assert "/dev/shm/fastrtps_" not in maps, f"pid {pid} maps Fast DDS shared memory"
         (reference,) = run_processes(ros_domain_id, "reference_node")
         os.kill(reference, signal.SIGKILL)
         code = run.wait(timeout=200)

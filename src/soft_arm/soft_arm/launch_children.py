@@ -40,11 +40,12 @@ class Child:
 class Children:
     """Starts and stops the run's processes; ``say`` prints one launcher line."""
 
-    def __init__(self, say: Callable[[str], None], realtime: bool):
+    def __init__(self, say: Callable[[str], None], realtime: bool, priority: str = "rr"):
         self.say = say
         self.realtime = realtime
+        self.priority = priority  #: soft_arm.realtime_priority policy of a real-time run
         self.all: list[Child] = []
-        self.priority_refused = False  #: said once: a real-time run could not be raised
+        self.priority_said = False  #: said once: what a real-time run's processes got
 
     def start(self, name: str, argv: list[str], env: dict[str, str], logs: Path) -> Child:
         log = logs / f"{name}.log"
@@ -59,14 +60,14 @@ class Children:
         self.all.append(child)
         if self.realtime and (name in ("simulator", "recorder")
                               or name.startswith("segment_controller_")):
-            from .realtime_priority import REALTIME_NICE, raise_priority
+            from .realtime_priority import describe, raise_priority
 
-            refused = raise_priority(proc.pid)
-            if refused is not None and not self.priority_refused:
-                self.priority_refused = True
-                self.say(f"real time at the normal CPU priority ({refused}): deadlines may be "
-                         f"missed beside busy processes (nice {REALTIME_NICE} needs "
-                         f"CAP_SYS_NICE)")
+            got, refused = raise_priority(proc.pid, self.priority)
+            if not self.priority_said and (refused is not None or got != "none"):
+                self.priority_said = True
+                self.say(f"real time at {describe(got)}" + (
+                    "" if refused is None else f" ({refused}): deadlines may be missed beside "
+                    f"busy processes ({describe(self.priority)} needs CAP_SYS_NICE)"))
         return child
 
     def stop(self, children: Sequence[Child], grace_s: float = 5.0,

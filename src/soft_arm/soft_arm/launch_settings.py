@@ -56,6 +56,11 @@ class LaunchSettings:
     quiet: bool = False
     reference_horizon_s: float = 0.0  #: reference published this far ahead; 0 = the whole run
     executor: str = "events"  #: executor of the simulator, controllers, reference: events | single
+    #: CPU priority of a real-time run's driver, controllers and recorder
+    #: (soft_arm.realtime_priority: rr | nice | none)
+    realtime_priority: str = "rr"
+    #: DDS transport of the run's nodes (arm_interface.dds_transport: udp | shm)
+    transport: str = "udp"
     #: extra ROS parameters of the simulator (max_force, max_moment, test_tip_force, ...)
     simulator_params: dict = field(default_factory=dict)
     #: extra parameters of every segment controller (e.g. estimator: True)
@@ -281,6 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim time (s) of the --kill-segment drill")
     p.add_argument("--executor", default="events", choices=("events", "single"),
                    help="rclpy executor of the nodes (default events)")
+    p.add_argument("--realtime-priority", default="rr", choices=("rr", "nice", "none"),
+                   help="CPU priority of a real-time run's driver, controllers and recorder: "
+                        "SCHED_RR, nice -10, or unchanged (default rr)")
+    p.add_argument("--transport", default="udp", choices=("udp", "shm"),
+                   help="DDS transport of the run's nodes on this host: loopback UDP, or rmw's "
+                        "LOCALHOST setup with shared memory (default udp; docs/dds_transport.md)")
     return p
 
 
@@ -299,6 +310,7 @@ def settings_from_args(args: argparse.Namespace) -> LaunchSettings:
         command_timeout_s=args.command_timeout, startup_timeout_s=args.startup_timeout,
         record=not args.no_record, report=not (args.no_report or args.no_record),
         figures=not args.no_figures, quiet=args.quiet, executor=args.executor,
+        realtime_priority=args.realtime_priority, transport=args.transport,
         reference_horizon_s=args.reference_horizon,
         simulator_params=_sim_params(args.sim_param),
         controller_params=_sim_params(args.controller_param, "--controller-param"),

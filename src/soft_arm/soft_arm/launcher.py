@@ -3,11 +3,12 @@
 Starts the bag recorder, the reference node, one segment controller per segment and the
 simulator (or ``--driver EXE``, any executable that speaks the wire contract) as separate
 processes (soft_arm.launch_settings: their command lines and keys; soft_arm.launch_children:
-their logs and stops), each with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the run's
-``ROS_DOMAIN_ID``. The driver waits until every controller and the recorder are matched before
-step 0. The launcher follows the run on the wire, not on anyone's stdout (soft_arm.
-launch_monitor: the driver's heartbeat, states and driver status on /diagnostics), so a driver
-that prints nothing is shown starting, progressing and finishing like the simulator. A driver
+their logs and stops), each on this host only (arm_interface.dds_transport: loopback UDP by
+default, ``--transport shm`` for rmw's LOCALHOST setup) and with the run's ``ROS_DOMAIN_ID``.
+The driver waits until every controller and the recorder are matched before step 0. The
+launcher follows the run on the wire, not on anyone's stdout (soft_arm.launch_monitor: the
+driver's heartbeat, states and driver status on /diagnostics), so a driver that prints nothing
+is shown starting, progressing and finishing like the simulator. A driver
 silent for the bound (no heartbeat, state or status: stopped, hung) is stopped (SIGTERM, then
 SIGKILL), then the other nodes, and the run ends incomplete. At the end (the driver exits) or on
 Ctrl-C every process is stopped by PID: SIGINT, then SIGTERM, then SIGKILL after a timeout each.
@@ -132,7 +133,8 @@ class Launch:
 
     def __init__(self, settings: LaunchSettings):
         self.s = settings
-        self.procs = Children(self._say, settings.mode == "realtime")
+        self.procs = Children(self._say, settings.mode == "realtime",
+                              settings.realtime_priority)
         self.children = self.procs.all
         self.progress = (0, 0, None)  #: done, total, steps/s (from the wire)
         #: time.monotonic() when the last step was seen (None before): the end of the stepping,
@@ -144,8 +146,9 @@ class Launch:
         self._exited_at: dict[str, float] = {}
 
     def _env(self) -> dict[str, str]:
-        env = dict(os.environ)
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        from arm_interface.dds_transport import transport_environment
+
+        env = transport_environment(dict(os.environ), self.s.transport)
         if self.s.domain_id is not None:
             env["ROS_DOMAIN_ID"] = str(int(self.s.domain_id))
         env["PYTHONPATH"] = child_pythonpath()
