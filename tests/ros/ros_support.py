@@ -25,9 +25,13 @@ STEP_LINE = re.compile(r"\] step (\d+)/(\d+)")
 def child_env(domain_id: int, **extra: str) -> dict[str, str]:
     """os.environ for a child on ``domain_id``: this host only, the sources importable (a bare
     checkout), unbuffered output; ``extra`` added last."""
+    from arm_interface.dds_transport import transport_environment
+
     paths = [str(REPO / "src" / p) for p in PACKAGES]
     old = os.environ.get("PYTHONPATH", "")
-    return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+    # the launcher's transport (loopback UDP): over shared memory a killed node stalls the rest
+    env = transport_environment(dict(os.environ), "udp")
+    return dict(env, ROS_DOMAIN_ID=str(domain_id),
                 PYTHONPATH=os.pathsep.join(paths + ([old] if old else [])), PYTHONUNBUFFERED="1",
                 **extra)
 

@@ -205,8 +205,11 @@ def hostile_main(argv: list[str]) -> int:
 
 # ---- the test ----------------------------------------------------------------------------------
 def _env(domain_id: int) -> dict[str, str]:
-    return dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
-                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    """The launcher's environment for its nodes: its transport (loopback UDP) included."""
+    from arm_interface.dds_transport import transport_environment
+
+    return transport_environment(dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
+                                      PYTHONUNBUFFERED="1"), "udp")
 
 
 def _in_process_strain() -> np.ndarray:

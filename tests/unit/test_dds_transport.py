@@ -32,6 +32,15 @@ def test_a_profile_of_the_user_is_kept():
         assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
 
 
+def test_the_loopback_profile_inherited_is_not_a_users():
+    env = transport_environment({"FASTRTPS_DEFAULT_PROFILES_FILE": str(LOOPBACK_UDP_PROFILE)},
+                                "udp")
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    env = transport_environment(env, "shm")
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in env
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+
+
 def test_an_unknown_transport_is_an_error():
     with pytest.raises(ValueError, match="unknown DDS transport 'tcp'"):
         transport_environment({}, "tcp")

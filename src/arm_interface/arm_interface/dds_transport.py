@@ -34,7 +34,13 @@ def transport_environment(env: dict[str, str], transport: str) -> dict[str, str]
     if transport not in TRANSPORTS:
         raise ValueError(f"unknown DDS transport {transport!r}: one of {TRANSPORTS}")
     out = dict(env)
-    if transport == "shm" or any(out.get(v) for v in PROFILE_VARIABLES):
+    ours = str(LOOPBACK_UDP_PROFILE)
+    users = [out[v] for v in PROFILE_VARIABLES if out.get(v) and out[v] != ours]
+    if transport == "shm" or users:
+        if transport == "shm":
+            for v in PROFILE_VARIABLES:
+                if out.get(v) == ours:
+                    del out[v]
         out["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         return out
     if not LOOPBACK_UDP_PROFILE.is_file():

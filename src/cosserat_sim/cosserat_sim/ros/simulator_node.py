@@ -120,8 +120,9 @@ from cosserat_sim.simulator import RodSimulator
 MODES = ("lockstep", "realtime")
 #: s, the rod kernel's first compile on a 2-core machine (said at start-up when it will run)
 KERNEL_COMPILE_S = 15.0
-#: s the ending node waits for its readers to acknowledge its last samples
-DELIVERY_TIMEOUT_S = 2.0
+#: s the ending node waits (at most) for its readers to acknowledge its last samples: past one
+#: periodic heartbeat of Fast DDS's reliable writers (3 s), the one that repairs a lost last sample
+DELIVERY_TIMEOUT_S = 5.0
 
 
 class SimulatorNode(SimulatorStartup, SimulatorStep, RecordWindow, SimulatorReporting,
