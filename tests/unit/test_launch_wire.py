@@ -239,35 +239,32 @@ def test_a_missed_end_takes_the_driver_statuses_from_the_bag(tmp_path):
     seg = _child(tmp_path, "segment_controller_2",
                  "[WARN] [5.0] [arm.segment_controller_2]: rejected state at t = 0.000000 s: "
                  "state covers nodes (2,), this segment owns (3, 4)\n", 0)
+    def judge(name, statuses, children, heard_step=None):
+        view = DriverView(total=20)
+        if heard_step is not None:
+            view.state(heard_step, 1.0)
+        said: list[str] = []
+        bag = _bag_with_statuses(tmp_path / name, 2, 20, statuses)
+        return summarize(settings, RunEnd(driver, children, view), bag, 2, 20, True, 0,
+                         said.append), said
+
     # the monitor heard step 0 only; the bag holds every step and the statuses saying that
     # both segments failed: the run is incomplete, with the controller's reason
-    bag = _bag_with_statuses(tmp_path / "failed", 2, 20, [
+    summary, said = judge("failed", [
         ("running", 0, {"step": 0, "n_steps": 20}),
         ("finished: 20 steps: all segments failed [1, 2]", 0,
-         {"step": 20, "n_steps": 20, "failed_segments": "1,2", "all_segments_failed": "true"})])
-    view = DriverView(total=20)
-    view.state(0, 1.0)
-    said: list[str] = []
-    summary = summarize(settings, RunEnd(driver, [driver, seg], view), bag, 2, 20, True, 0,
-                        said.append)
+         {"step": 20, "n_steps": 20, "failed_segments": "1,2", "all_segments_failed": "true"})],
+        [driver, seg], heard_step=0)
     assert summary.exit_code != 0, said
     assert summary.error.startswith("run incomplete: segment_controller_2: rejected state"), \
         summary.error
     assert any("2 of its statuses read from the bag" in line for line in said), said
     # the driver's ERROR status, recorded only: its message is the reason
-    bag = _bag_with_statuses(tmp_path / "error", 2, 20, [
-        ("solver error at step 4", 2, {"step": 3, "n_steps": 20})])
-    view = DriverView(total=20)
-    said = []
-    summary = summarize(settings, RunEnd(driver, [driver], view), bag, 2, 20, True, 0,
-                        said.append)
+    summary, said = judge("error", [("solver error at step 4", 2, {"step": 3, "n_steps": 20})],
+                          [driver])
     assert summary.error == "run incomplete: simulator: solver error at step 4", said
     # a clean finish recorded only: complete
-    bag = _bag_with_statuses(tmp_path / "clean", 2, 20, [
-        ("finished: 20 steps", 0, {"step": 20, "n_steps": 20})])
-    view = DriverView(total=20)
-    said = []
-    summary = summarize(settings, RunEnd(driver, [driver], view), bag, 2, 20, True, 0,
-                        said.append)
+    summary, said = judge("clean", [("finished: 20 steps", 0, {"step": 20, "n_steps": 20})],
+                          [driver])
     assert summary.exit_code == 0 and summary.error is None, said
     assert "bag complete: 21 samples on each of 3 topics" in said, said
